@@ -264,8 +264,17 @@ def _keep_apart(feet: dict, gap: float, toe_off: dict, foot_gap: float, shin_h: 
     """Push a swinging foot sideways (in place) where its ankle would pass closer than ``gap`` to the
     other ankle (horizontally) or its ankle-toe segment closer than ``foot_gap`` to the other foot or
     to the bottom ``shin_h`` of the other shank;
-    the push is smoothed in time and vanishes at lift-off and heel strike."""
+    the push is smooth in time (the need's running maximum over ±3σ, Gaussian-smoothed with σ = 4
+    frames, so it covers ≥ 95 % of the need and the next pass adds the rest) and is shaped by a
+    smoothstep bump over each swing (zero, with zero velocity, at lift-off and heel strike). The need
+    comes mostly from turns, where the inner foot's straight swing chord cuts towards the other foot.
+    (Clipping ``max(smoothed, need)`` and cutting the push at the swing's ends instead put 200–330 m/s²
+    one-frame kinks into the swinging ankle.)"""
+    from scipy.ndimage import maximum_filter1d
+
     from ._common import _seg_dist
+
+    sig = 4.0
 
     def toe(s):
         a, yaw, pitch, _ = feet[s]
@@ -276,7 +285,8 @@ def _keep_apart(feet: dict, gap: float, toe_off: dict, foot_gap: float, shin_h: 
         a, yaw, _, stance = feet[s]
         side = 1.0 if s == "Left" else -1.0
         lat = side * np.stack([-np.sin(yaw), np.cos(yaw)], -1)
-        for _ in range(3):
+        taper = _swing_taper(stance, 0.5)
+        for _ in range(5):
             d = a[:, :2] - feet[o][0][:, :2]
             dist = np.linalg.norm(d, axis=-1)
             # how far to move along the foot's own side so the ankle distance reaches gap
@@ -290,9 +300,26 @@ def _keep_apart(feet: dict, gap: float, toe_off: dict, foot_gap: float, shin_h: 
             need = np.where(stance, 0.0, need)
             if not np.any(need > 1e-4):
                 break
-            push = np.maximum(gaussian_smooth(need, 4.0) * 1.5, need)
-            push = np.where(stance, 0.0, push)
+            push = gaussian_smooth(maximum_filter1d(need, size=int(6 * sig) + 1), sig) * taper
             a[:, :2] += push[:, None] * lat
+
+
+def _swing_taper(stance: np.ndarray, edge: float) -> np.ndarray:
+    """``(T,)`` 0 in stance, 1 inside each swing, a smoothstep 0 -> 1 over its first ``edge``
+    fraction and back over its last (a swing still running at an end of the clip is not tapered there)."""
+    T = stance.shape[0]
+    out = np.zeros(T)
+    sw = np.flatnonzero(~stance)
+    if not sw.size:
+        return out
+    runs = np.split(sw, np.flatnonzero(np.diff(sw) > 1) + 1)
+    for r in runs:
+        a, b = r[0] - 1, r[-1] + 1                   # the stance frames around the swing
+        tau = (r - a) / (b - a)
+        up = smoothstep(tau / edge) if a >= 0 else np.ones(r.size)
+        down = smoothstep((1 - tau) / edge) if b < T else np.ones(r.size)
+        out[r] = np.minimum(up, down)
+    return out
 
 
 def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start: float,

@@ -151,6 +151,19 @@ def test_walking_looks_like_walking(height, seed):
     assert s["speed"] == pytest.approx(m.meta["speed_mps"], rel=0.2)
 
 
+@pytest.mark.parametrize("height,seed", [(1.75, 0), (1.75, 1), (1.6, 3), (1.95, 2)])
+def test_walking_ankles_have_no_kinks(height, seed):
+    """The ankles' acceleration (second differences of the FK positions, 60 fps) stays that of a
+    minimum-jerk swing: below 8 g on every walk (the swing's own peak is 3-6 g). The feet-apart push
+    once put 20-34 g one-frame kinks into every inner-foot swing of a turning walk."""
+    m = walking(default_skeleton(height), np.random.default_rng(seed), 12.0)
+    pos = m.fk()[0]
+    sk = m.skeleton
+    for s in ("Left", "Right"):
+        a = np.linalg.norm(np.diff(pos[:, sk.index(f"{s}Foot")], 2, axis=0), axis=-1) * m.fps ** 2
+        assert a.max() < 80.0, (s, float(a.max()), int(np.argmax(a)))
+
+
 def test_walking_parameters_are_obeyed():
     sk = default_skeleton(1.75)
     slow = walking(sk, np.random.default_rng(5), 12.0, speed=0.8, step_length=0.55, arm_swing=0.1, stops=False)
