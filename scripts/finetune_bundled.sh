@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Fine-tuning round of the bundled model (humanoid_models/bundled/model.pt): the CNN starts from the
+# base round's CNN (scripts/train_bundled.sh) and sees 12 new subjects; the TSP LSTMs and the fusion
+# are trained afresh on its 2-view estimates of the same data.
+#   bash scripts/finetune_bundled.sh BASE_MODEL_DIR [WORK_DIR]      (default /tmp/totalcap_finetune)
+# BASE_MODEL_DIR: the base round's model (WORK_DIR/model of scripts/train_bundled.sh; the shipped base
+# is `git show 7220fa2:humanoid_models/bundled/model.pt`).
+# Data: S13-S24 (random shapes), procedural freestyle1-2, acting1-2, walking1, 6 s each; S13-S18 also
+# play the four real BVH clips of ../shared/data/bvh (up to 600 frames each), all trained on as in the
+# base round (a BVH-only dataset numbers its clips from 1, so the CMU walk is walking2 there: the
+# config's sequences are the non-test ones plus walking2; tc_ft/tc_ft2 have no walking2).
+# Config: scripts/finetune_config.json (every 2nd frame, 6 CNN epochs at Adam 3e-4, estimator.cnn_views 2).
+# Then the test table of scripts/train_bundled.sh with the new model.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BASE=${1:?usage: finetune_bundled.sh BASE_MODEL_DIR [WORK_DIR]}
+W=${2:-/tmp/totalcap_finetune}
+T=.venv/bin/totalcap
+P="--resolution 320x180 --imu-noise xsens --matte-noise default --seed 0 --workers 2"
+SEQS=freestyle1,freestyle2,acting1,acting2,walking1
+$T generate --motions procedural --subjects 6 --first-subject 13 --sequences $SEQS --seconds 6 $P --out "$W/tc_ft"
+$T generate --motions procedural --subjects 6 --first-subject 19 --sequences $SEQS --seconds 6 $P --out "$W/tc_ft2"
+DATA=("$W/tc_ft" "$W/tc_ft2")
+if [ -d ../shared/data/bvh ]; then
+    $T generate --motions ../shared/data/bvh --subjects 6 --first-subject 13 --max-frames 600 $P --out "$W/tc_ft_bvh"
+    DATA+=("$W/tc_ft_bvh")
+fi
+$T train --data "${DATA[@]}" --out "$W/model" --config scripts/finetune_config.json --cnn-init "$BASE"
