@@ -10,7 +10,7 @@
 # base round (a BVH-only dataset numbers its clips from 1, so the CMU walk is walking2 there: the
 # config's sequences are the non-test ones plus walking2; tc_ft/tc_ft2 have no walking2).
 # Config: scripts/finetune_config.json (every 2nd frame, 6 CNN epochs at Adam 3e-4, estimator.cnn_views 2).
-# Then the test table of scripts/train_bundled.sh with the new model.
+# Evaluate it as the last line of scripts/train_bundled.sh does, with --model WORK_DIR/model.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BASE=${1:?usage: finetune_bundled.sh BASE_MODEL_DIR [WORK_DIR]}
