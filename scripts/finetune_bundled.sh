@@ -4,7 +4,7 @@
 # are trained afresh on its 2-view estimates of the same data.
 #   bash scripts/finetune_bundled.sh BASE_MODEL_DIR [WORK_DIR]      (default /tmp/totalcap_finetune)
 # BASE_MODEL_DIR: the base round's model (WORK_DIR/model of scripts/train_bundled.sh; the shipped base
-# is `git show 7220fa2:humanoid_models/bundled/model.pt`).
+# is `git show 7220fa2:humanoid_models/bundled/model.pt > DIR/model.pt`, then BASE_MODEL_DIR=DIR).
 # Data: S13-S24 (random shapes), procedural freestyle1-2, acting1-2, walking1, 6 s each; S13-S18 also
 # play the four real BVH clips of ../shared/data/bvh (up to 600 frames each), all trained on as in the
 # base round (a BVH-only dataset numbers its clips from 1, so the CMU walk is walking2 there: the
