@@ -9,8 +9,12 @@
 # play the four real BVH clips of ../shared/data/bvh (up to 600 frames each), all trained on as in the
 # base round (a BVH-only dataset numbers its clips from 1, so the CMU walk is walking2 there: the
 # config's sequences are the non-test ones plus walking2; tc_ft/tc_ft2 have no walking2).
-# Config: scripts/finetune_config.json (every 2nd frame, 6 CNN epochs at Adam 3e-4, estimator.cnn_views 2).
-# Evaluate it as the last line of scripts/train_bundled.sh does, with --model WORK_DIR/model.
+# Three CNN rounds on the same data, each starting from the previous round's CNN (cosine decay within
+# each): scripts/finetune_config.json (every 2nd frame, 6 epochs at Adam 3e-4, estimator.cnn_views 2),
+# then finetune_config_2.json (4 epochs at 1.5e-4) and finetune_config_3.json (4 epochs at 7.5e-5).
+# Every round also trains the TSP LSTMs and the fusion on its CNN's estimates; only the last round's are
+# kept (WORK_DIR/model_3 is the shipped model; the earlier rounds' LSTMs do not feed the next round).
+# Evaluate it as the last line of scripts/train_bundled.sh does, with --model WORK_DIR/model_3.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BASE=${1:?usage: finetune_bundled.sh BASE_MODEL_DIR [WORK_DIR]}
@@ -26,3 +30,5 @@ if [ -d ../shared/data/bvh ]; then
     DATA+=("$W/tc_ft_bvh")
 fi
 $T train --data "${DATA[@]}" --out "$W/model" --config scripts/finetune_config.json --cnn-init "$BASE"
+$T train --data "${DATA[@]}" --out "$W/model_2" --config scripts/finetune_config_2.json --cnn-init "$W/model"
+$T train --data "${DATA[@]}" --out "$W/model_3" --config scripts/finetune_config_3.json --cnn-init "$W/model_2"

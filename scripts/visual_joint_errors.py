@@ -1,0 +1,79 @@
+"""Per-joint error of the visual branch (PVH + CNN) on one sequence, for each number of views.
+
+    python scripts/visual_joint_errors.py --data DIR --subject S5 --seq freestyle3 [--model bundled]
+                                          [--views 1 2 8]
+
+Prints, per views setting, the MPJPE (mm, 21 joints, absolute) and the mean error of every joint,
+the worst frames (with each one's worst joint), and the hull's occupancy (the 3×3×3 voxel neighbourhood's maximum, 0–1) at the
+true wrists over those frames: a low error elsewhere with a high wrist error and an occupied wrist
+voxel means the CNN, not the hull, lost the arm.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--subject", required=True)
+    ap.add_argument("--seq", required=True)
+    ap.add_argument("--model", default="bundled")
+    ap.add_argument("--views", type=int, nargs="+", default=None)
+    ap.add_argument("--worst", type=int, default=10, help="how many of the worst frames to list")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+
+    from estimator.model import TotalCaptureModel
+    from estimator.pvh import PVHCache, PVHConfig
+    from estimator.volumetric import predict, sequence_volumes
+    from sim.formats.totalcapture import load_sequence
+    from sim.tc import TC_JOINTS
+
+    m = TotalCaptureModel.load(a.model)
+    c = m.config
+    seq = load_sequence(a.data, a.subject, a.seq, align="auto", clean=True)
+    if seq.gt_pos is None or not seq.matte_paths:
+        print(f"{a.data}/{a.subject}/{a.seq}: needs mattes and ground truth", file=sys.stderr)
+        return 2
+    vols, centers = sequence_volumes(seq, n=c.grid_n, size=c.grid_size, cfg=PVHConfig(min_views=c.min_views,
+                                     drop_worst=c.drop_worst), cache=PVHCache(Path(a.data) / ".pvh_cache"))
+    T = min(len(vols), seq.num_frames)
+    gt = np.asarray(seq.gt_pos, float)[:T]
+    hands = [TC_JOINTS.index(j) for j in ("RightHand", "LeftHand")]
+    for v in a.views or [c.cnn_views]:
+        out = predict(m.cnn, torch.from_numpy(vols[:T]), views=v).double().numpy() * c.grid_size + centers[:T, None]
+        e = np.linalg.norm(out - gt, axis=-1) * 1000.0
+        print(f"{a.subject}/{a.seq}, {v} view(s): MPJPE {np.nanmean(e):.1f} mm over {T} frames")
+        print("  per joint (mm): " + ", ".join(f"{j} {x:.0f}" for j, x in zip(TC_JOINTS, np.nanmean(e, 0))))
+        worst = np.argsort(-np.nanmean(e, 1))[:a.worst]
+        print("  worst frames (frame: MPJPE, its worst joint and that joint's error, mm): " + ", ".join(
+            f"{f}: {np.nanmean(e[f]):.0f}, {TC_JOINTS[int(np.nanargmax(e[f]))]} {np.nanmax(e[f]):.0f}" for f in sorted(worst)))
+    # occupancy at the true wrists (grid-local voxel of the joint, its 3x3x3 neighbourhood's maximum)
+    n = c.grid_n
+    occ = []
+    for f in range(T):
+        row = []
+        for j in hands:
+            idx = np.clip(((gt[f, j] - centers[f]) / c.grid_size + 0.5) * n, 0, n - 1).astype(int)
+            sl = tuple(slice(max(i - 1, 0), i + 2) for i in idx)
+            row.append(float(np.max(vols[f][sl])) / (255.0 if vols.dtype == np.uint8 else 1.0))
+        occ.append(row)
+    occ = np.array(occ)
+    print("  hull occupancy at the true wrists (right, left), median over frames: "
+          f"{np.median(occ[:, 0]):.2f}, {np.median(occ[:, 1]):.2f}; 10th percentile "
+          f"{np.percentile(occ[:, 0], 10):.2f}, {np.percentile(occ[:, 1], 10):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

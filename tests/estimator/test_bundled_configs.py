@@ -1,0 +1,37 @@
+"""The training configs under scripts/ load, and the bundled model is what the last of them trains."""
+import json
+from pathlib import Path
+
+import torch
+
+from estimator.model import BUNDLED_DIR
+from estimator.train import load_config
+
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+ROUNDS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json")
+
+
+def test_every_shipped_config_loads():
+    files = sorted(SCRIPTS.glob("*config*.json"))
+    assert len(files) >= 4
+    for f in files:
+        load_config(f)          # raises UserError naming the file on an unknown setting or bad JSON
+
+
+def test_fine_tuning_rounds_differ_only_in_cnn_schedule():
+    cfgs = [load_config(SCRIPTS / f).to_dict() for f in ROUNDS]
+    for c in cfgs[1:]:
+        diff = {k for k in c if c[k] != cfgs[0][k]}
+        assert diff == {"cnn_epochs", "cnn_lr"}
+    lrs = [c["cnn_lr"] for c in cfgs]
+    assert lrs == sorted(lrs, reverse=True)
+
+
+def test_bundled_model_was_trained_by_the_last_round():
+    m = torch.load(BUNDLED_DIR / "model.pt", map_location="cpu", weights_only=False)
+    stored = m["meta"]["training"]
+    want = load_config(SCRIPTS / ROUNDS[-1]).to_dict()
+    # the stored config went through JSON: compare in that form
+    assert json.loads(json.dumps(stored)) == json.loads(json.dumps(want))
+    assert m["config"]["cnn_views"] == 2
+    assert len(m["meta"]["history"]["cnn"]) == want["cnn_epochs"]
