@@ -8,7 +8,7 @@ from estimator.model import BUNDLED_DIR
 from estimator.train import load_config
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
-ROUNDS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json")
+ROUNDS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json", "finetune_config_4.json")
 
 
 def test_every_shipped_config_loads():
@@ -18,13 +18,14 @@ def test_every_shipped_config_loads():
         load_config(f)          # raises UserError naming the file on an unknown setting or bad JSON
 
 
-def test_fine_tuning_rounds_differ_only_in_cnn_schedule():
+def test_fine_tuning_steps_change_only_the_schedule_and_add_subjects():
     cfgs = [load_config(SCRIPTS / f).to_dict() for f in ROUNDS]
-    for c in cfgs[1:]:
-        diff = {k for k in c if c[k] != cfgs[0][k]}
-        assert diff == {"cnn_epochs", "cnn_lr"}
-    lrs = [c["cnn_lr"] for c in cfgs]
-    assert lrs == sorted(lrs, reverse=True)
+    for c in cfgs[1:3]:
+        assert {k for k in c if c[k] != cfgs[0][k]} == {"cnn_epochs", "cnn_lr"}
+    assert [c["cnn_lr"] for c in cfgs[:3]] == sorted((c["cnn_lr"] for c in cfgs[:3]), reverse=True)
+    last = cfgs[3]
+    assert {k for k in last if last[k] != cfgs[2][k]} == {"subjects", "cnn_lr"}
+    assert set(cfgs[0]["subjects"]) < set(last["subjects"])
 
 
 def test_bundled_model_was_trained_by_the_last_round():
