@@ -4,9 +4,9 @@
                                           [--views 1 2 8]
 
 Prints, per views setting, the MPJPE (mm, 21 joints, absolute) and the mean error of every joint,
-the worst frames (with each one's worst joint), and the hull's occupancy (the 3×3×3 voxel neighbourhood's maximum, 0–1) at the
-true wrists over those frames: a low error elsewhere with a high wrist error and an occupied wrist
-voxel means the CNN, not the hull, lost the arm.
+the worst frames (with each one's worst joint), and the hull's occupancy (0–1, the maximum over the
+3×3×3 voxels around the joint) at the true wrists: a low error elsewhere with a high wrist error and
+an occupied wrist voxel means the CNN, not the hull, lost the arm.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
 
     from estimator.model import TotalCaptureModel
-    from estimator.pvh import PVHCache, PVHConfig
+    from estimator.pvh import Grid, PVHCache, PVHConfig
     from estimator.volumetric import predict, sequence_volumes
     from sim.formats.totalcapture import load_sequence
     from sim.tc import TC_JOINTS
@@ -49,25 +49,22 @@ def main(argv=None) -> int:
                                      drop_worst=c.drop_worst), cache=PVHCache(Path(a.data) / ".pvh_cache"))
     T = min(len(vols), seq.num_frames)
     gt = np.asarray(seq.gt_pos, float)[:T]
+    grids = [Grid(centers[f], c.grid_size, c.grid_n) for f in range(T)]     # each frame's CNN grid
     hands = [TC_JOINTS.index(j) for j in ("RightHand", "LeftHand")]
     for v in a.views or [c.cnn_views]:
-        out = predict(m.cnn, torch.from_numpy(vols[:T]), views=v).double().numpy() * c.grid_size + centers[:T, None]
+        local = predict(m.cnn, torch.from_numpy(vols[:T]), views=v).double().numpy()
+        out = np.stack([g.to_world(q) for g, q in zip(grids, local)])
         e = np.linalg.norm(out - gt, axis=-1) * 1000.0
         print(f"{a.subject}/{a.seq}, {v} view(s): MPJPE {np.nanmean(e):.1f} mm over {T} frames")
         print("  per joint (mm): " + ", ".join(f"{j} {x:.0f}" for j, x in zip(TC_JOINTS, np.nanmean(e, 0))))
         worst = np.argsort(-np.nanmean(e, 1))[:a.worst]
         print("  worst frames (frame: MPJPE, its worst joint and that joint's error, mm): " + ", ".join(
             f"{f}: {np.nanmean(e[f]):.0f}, {TC_JOINTS[int(np.nanargmax(e[f]))]} {np.nanmax(e[f]):.0f}" for f in sorted(worst)))
-    # occupancy at the true wrists (grid-local voxel of the joint, its 3x3x3 neighbourhood's maximum)
-    n = c.grid_n
+    # occupancy (volumes are uint8, probability x 255) around the true wrists' voxels
     occ = []
-    for f in range(T):
-        row = []
-        for j in hands:
-            idx = np.clip(((gt[f, j] - centers[f]) / c.grid_size + 0.5) * n, 0, n - 1).astype(int)
-            sl = tuple(slice(max(i - 1, 0), i + 2) for i in idx)
-            row.append(float(np.max(vols[f][sl])) / (255.0 if vols.dtype == np.uint8 else 1.0))
-        occ.append(row)
+    for f, g in enumerate(grids):
+        idx = np.clip((g.to_local(gt[f, hands]) + 0.5) * c.grid_n, 0, c.grid_n - 1).astype(int)
+        occ.append([vols[f][tuple(slice(max(i - 1, 0), i + 2) for i in k)].max() / 255.0 for k in idx])
     occ = np.array(occ)
     print("  hull occupancy at the true wrists (right, left), median over frames: "
           f"{np.median(occ[:, 0]):.2f}, {np.median(occ[:, 1]):.2f}; 10th percentile "

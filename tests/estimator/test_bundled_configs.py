@@ -1,4 +1,4 @@
-"""The training configs under scripts/ load, and the bundled model is what the last of them trains."""
+"""The training configs under scripts/ load, and the bundled model is what the last fine-tuning step trains."""
 import json
 from pathlib import Path
 
@@ -8,7 +8,7 @@ from estimator.model import BUNDLED_DIR
 from estimator.train import load_config
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
-ROUNDS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json", "finetune_config_4.json")
+STEPS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json", "finetune_config_4.json")
 
 
 def test_every_shipped_config_loads():
@@ -19,7 +19,7 @@ def test_every_shipped_config_loads():
 
 
 def test_fine_tuning_steps_change_only_the_schedule_and_add_subjects():
-    cfgs = [load_config(SCRIPTS / f).to_dict() for f in ROUNDS]
+    cfgs = [load_config(SCRIPTS / f).to_dict() for f in STEPS]
     for c in cfgs[1:3]:
         assert {k for k in c if c[k] != cfgs[0][k]} == {"cnn_epochs", "cnn_lr"}
     assert [c["cnn_lr"] for c in cfgs[:3]] == sorted((c["cnn_lr"] for c in cfgs[:3]), reverse=True)
@@ -28,10 +28,10 @@ def test_fine_tuning_steps_change_only_the_schedule_and_add_subjects():
     assert set(cfgs[0]["subjects"]) < set(last["subjects"])
 
 
-def test_bundled_model_was_trained_by_the_last_round():
+def test_bundled_model_was_trained_by_the_last_step():
     m = torch.load(BUNDLED_DIR / "model.pt", map_location="cpu", weights_only=False)
     stored = m["meta"]["training"]
-    want = load_config(SCRIPTS / ROUNDS[-1]).to_dict()
+    want = load_config(SCRIPTS / STEPS[-1]).to_dict()
     # the stored config went through JSON: compare in that form
     assert json.loads(json.dumps(stored)) == json.loads(json.dumps(want))
     assert m["config"]["cnn_views"] == 2
