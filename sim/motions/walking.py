@@ -14,11 +14,14 @@ Method (all on the floor z = 0, metres, seconds, 60 fps, Z up):
    lasts ``1.2 T_s`` (20 % double support at each end), swing ``0.8 T_s``.
 3. **Feet.** In stance the foot is flat and fixed; before lift-off the heel rises
    (rotation about the toe tip, which stays put); in swing the ankle follows a
-   minimum-jerk path with a lift arc, turning from toe-down to toe-up; after heel
-   strike the foot rolls flat about the heel (which stays put).
+   minimum-jerk path with a lift arc, turning from toe-down to toe-up, the toe
+   tip's clearance growing in after lift-off; after heel strike the foot rolls flat
+   about the heel (which stays put) in ``0.2 T_s``, the loading response's 10 % of a
+   stride.
 4. **Pelvis.** Over the mean of the ankles, swayed towards the supporting foot,
-   smoothed; its height is the standing height lowered where the legs would not
-   reach (which gives the double-support dip of the inverted-pendulum gait); pelvic
+   smoothed; its height is the standing height lowered, smoothly, where the legs
+   would not reach (which gives the double-support dip of the inverted-pendulum
+   gait); pelvic
    rotation, list and forward tilt follow the step phase.
 5. **Legs.** Analytic two-bone IK (hip–knee–ankle), knee bending towards the foot's
    heading; foot orientation from step 3. **Trunk and arms.** The thorax
@@ -136,6 +139,10 @@ def _plan(body: Body, rng: np.random.Generator, seconds: float, t_start: float, 
     return events, init, bouts, Ts
 
 
+LEG_REACH = 0.994
+PELVIS_SMOOTH_S = 0.05
+
+
 def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts: float, clearance: float,
                 phi_to: float, phi_hs: float):
     """Ankle position ``(T, 3)``, foot yaw ``(T,)`` and pitch ``(T,)`` (positive = toe down) of one foot,
@@ -149,7 +156,7 @@ def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts
     yaw = np.full(T, yaw0)
     pitch = np.zeros(T)
     stance = np.ones(T, bool)
-    HO, HR = 0.6 * Ts, 0.15 * Ts
+    HO, HR = 0.6 * Ts, 0.2 * Ts
 
     def place(P, mask):
         pos[mask] = [P[0], P[1], ah]
@@ -219,6 +226,10 @@ def _swing_foot(lf: np.ndarray, stance: np.ndarray, G_shank: np.ndarray, ankle: 
     sw = ~stance
     edges = np.flatnonzero(np.diff(sw.astype(int)))
     starts = [e + 1 for e in edges if sw[e + 1]]
+    # the toe clearance grows in over the swing's first 10 % (at lift-off the toe tip is on the floor):
+    # quickly at first, so that the toe leaves the floor before it moves much (no scuff), without the
+    # one-frame jump to the full clearance that kinked the ankle (~400 rad/s²)
+    ramp = np.ones(T)
     for a in starts:
         b = a
         while b < T and sw[b]:
@@ -228,6 +239,8 @@ def _swing_foot(lf: np.ndarray, stance: np.ndarray, G_shank: np.ndarray, ankle: 
         tau = (np.arange(a, b) - (a - 1)) / (b - (a - 1))
         out[a:b] = cv.quat_slerp(np.broadcast_to(lf[a - 1], (b - a, 4)), np.broadcast_to(lf[b], (b - a, 4)),
                                  smoothstep(tau))
+        u = np.clip(tau / 0.1, 0.0, 1.0)
+        ramp[a:b] = u * (2.0 - u)
     # toe clearance in swing: extra dorsiflexion delta >= 0 about the local Y axis
     idx = np.flatnonzero(sw)
     if idx.size:
@@ -242,11 +255,12 @@ def _swing_foot(lf: np.ndarray, stance: np.ndarray, G_shank: np.ndarray, ankle: 
         pitch0 = np.array([_local_pitch(q) for q in out[idx]])
         hi = np.maximum(dorsi_max + pitch0, 0.0)        # most extra dorsiflexion allowed
         lo = np.zeros(idx.size)
-        need = z0 < clear
+        c = clear * ramp[idx]
+        need = z0 < c
         for _ in range(25):
             mid = 0.5 * (lo + hi)
             z, _ = toe_z(mid)
-            ok = z >= clear
+            ok = z >= c
             hi = np.where(need & ok, mid, hi)
             lo = np.where(need & ~ok, mid, lo)
         delta = np.where(need, hi, 0.0)
@@ -404,6 +418,15 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
 
     z = np.minimum(hips_z0, zmax(0.985))
     z = gaussian_smooth(z, 0.05 * FPS)
+    # where the smoothed height still overstretches a leg, lower it smoothly (a running maximum of the
+    # excess, then smoothed, so that it covers the excess); the hard clamp that follows then hardly
+    # bites. The clamp alone held the leading leg at 99.7 % of its length for a few frames at each
+    # landing and kinked the knee (up to 650 rad/s²)
+    from scipy.ndimage import maximum_filter1d
+
+    sig = PELVIS_SMOOTH_S * FPS
+    excess = np.maximum(z - zmax(LEG_REACH), 0.0)
+    z = z - gaussian_smooth(maximum_filter1d(excess, size=int(6 * sig) + 1), sig)
     z = np.minimum(z, zmax(0.997))
     root = np.concatenate([pel_xy, z[:, None]], -1)
 

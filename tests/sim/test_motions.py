@@ -164,6 +164,31 @@ def test_walking_ankles_have_no_kinks(height, seed):
         assert a.max() < 80.0, (s, float(a.max()), int(np.argmax(a)))
 
 
+def _local_angular_acceleration(q: np.ndarray, fps: float) -> np.ndarray:
+    """|angular acceleration| (rad/s², T - 2) of local rotations ``q (T, 4)`` w x y z: the difference of
+    the neighbouring body-frame angular velocities (rotation vectors of q_i⁻¹ q_i+1 times fps)."""
+    w = cv.quat_to_rotvec(cv.quat_mul(cv.quat_conj(q[:-1]), q[1:])) * fps
+    return np.linalg.norm(np.diff(w, axis=0), axis=-1) * fps
+
+
+@pytest.mark.parametrize("height,seed", [(1.75, 0), (1.75, 1), (1.6, 3), (1.95, 2)])
+def test_walking_knees_and_ankles_have_no_kinks(height, seed):
+    """The knee and ankle joints turn without kinks: angular accelerations below 400 (knee) and 300
+    (ankle) rad/s² on every walk. What is left is the swing's own: the knee stopping its extension
+    before heel strike (up to 330) and the foot rolling flat after it (up to 250). The walker had
+    three kinks before, and this fails on that code (ankle 4/4, knee 2/4):
+    - the pelvis-height clamp held the leading leg at 99.7 % of its length for a few frames at each
+      landing (knee up to 650 rad/s²);
+    - the toe clearance switched on in full in the first swing frame (ankle up to 410);
+    - the foot rolled flat in 0.15 of a step (now 0.2, the loading response's 10 % of a stride)."""
+    m = walking(default_skeleton(height), np.random.default_rng(seed), 12.0)
+    sk = m.skeleton
+    for s in ("Left", "Right"):
+        for j, bound in (("Leg", 400.0), ("Foot", 300.0)):
+            a = _local_angular_acceleration(m.local_quat[:, sk.index(f"{s}{j}")], m.fps)
+            assert a.max() < bound, (s + j, float(a.max()), int(np.argmax(a)) + 1)
+
+
 def test_walking_parameters_are_obeyed():
     sk = default_skeleton(1.75)
     slow = walking(sk, np.random.default_rng(5), 12.0, speed=0.8, step_length=0.55, arm_swing=0.1, stops=False)
