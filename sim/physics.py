@@ -52,9 +52,11 @@ frame time (what an Xsens strap-down integrator outputs, Δv / Δt); the other s
 are read at the frame time. A consequence worth knowing: at 60 Hz a frame's reading
 is the velocity change over 1/60 s, so a heel strike reads higher than kinematic
 playback's finite difference only where the reference spreads that change over
-several frames (a soft landing); where the reference itself stops the heel within a
-frame (the procedural walk) the two peaks are alike. Ball-joint limits are off (the
-reference decides poses, as in kinematic playback).
+several frames (a soft landing). Where the reference itself stops the heel within a
+frame or two, and its terminal swing decelerates the foot harder just before (the
+procedural walk), the two peaks are alike (``scripts/landing_kinematics.py`` measures
+a reference's landings). Ball-joint limits are off (the reference decides poses, as in
+kinematic playback).
 
 The reference is first **re-grounded** (``reground``): shifted vertically by one
 constant so that the median over frames of the body's lowest point (the
