@@ -39,20 +39,19 @@ TOUCH_M = 0.005
 
 
 def walks(paths):
-    """``{name: Motion}`` on the default humanoid's skeleton."""
+    """``{name: Motion}`` on the default humanoid's skeleton: ``paths`` ('procedural' for walking1-3,
+    or BVH files), default the procedural walks and the real walks that are present."""
     from sim.humanoid import compile_humanoid
     from sim.motions import library
 
     skel = compile_humanoid().skeleton
-    out = {}
     if not paths:
-        out.update({n: m.slice(150, 510) for n, m in
-                    library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()})
         data = ROOT.parent / "shared" / "data" / "bvh"
-        paths = [str(data / n) for n in REAL_WALKS if (data / n).is_file()]
+        paths = ["procedural"] + [str(data / n) for n in REAL_WALKS if (data / n).is_file()]
+    out = {}
     for p in paths:
         if p == "procedural":
-            out.update({n: m.slice(150, 510) for n, m in
+            out.update({n: m.slice(150, 510) for n, m in       # 6 s from 2.5 s, as bench_physics.py --table
                         library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()})
             continue
         from sim.bvh import read_bvh

@@ -21,8 +21,7 @@ Method (all on the floor z = 0, metres, seconds, 60 fps, Z up):
 4. **Pelvis.** Over the mean of the ankles, swayed towards the supporting foot,
    smoothed; its height is the standing height lowered, smoothly, where the legs
    would not reach (which gives the double-support dip of the inverted-pendulum
-   gait); pelvic
-   rotation, list and forward tilt follow the step phase.
+   gait); pelvic rotation, list and forward tilt follow the step phase.
 5. **Legs.** Analytic two-bone IK (hip–knee–ankle), knee bending towards the foot's
    heading; foot orientation from step 3. **Trunk and arms.** The thorax
    counter-rotates against the pelvis, the head keeps facing the heading, the arms
@@ -137,10 +136,6 @@ def _plan(body: Body, rng: np.random.Generator, seconds: float, t_start: float, 
         bouts.append((t, t_end))
         t = t_end + (rng.uniform(*pause_s) if stops else 0.3)
     return events, init, bouts, Ts
-
-
-LEG_REACH = 0.994
-PELVIS_SMOOTH_S = 0.05
 
 
 def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts: float, clearance: float,
@@ -418,14 +413,16 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
 
     z = np.minimum(hips_z0, zmax(0.985))
     z = gaussian_smooth(z, 0.05 * FPS)
-    # where the smoothed height still overstretches a leg, lower it smoothly (a running maximum of the
-    # excess, then smoothed, so that it covers the excess); the hard clamp that follows then hardly
-    # bites. The clamp alone held the leading leg at 99.7 % of its length for a few frames at each
-    # landing and kinked the knee (up to 650 rad/s²)
+    # where the smoothed height still stretches a leg past 99.4 % of its length, lower it smoothly (a
+    # running maximum of the excess, then smoothed over 0.05 s, so that it covers the excess); the hard
+    # clamp that follows then hardly bites. The clamp alone held the leading leg at 99.7 % of its length
+    # for a few frames at each landing and kinked the knee (up to 650 rad/s²). (98.5 % gave smaller knee
+    # peaks but lowered the pelvis in double support enough to push the trailing ankle past its
+    # dorsiflexion limit.)
     from scipy.ndimage import maximum_filter1d
 
-    sig = PELVIS_SMOOTH_S * FPS
-    excess = np.maximum(z - zmax(LEG_REACH), 0.0)
+    sig = 0.05 * FPS
+    excess = np.maximum(z - zmax(0.994), 0.0)
     z = z - gaussian_smooth(maximum_filter1d(excess, size=int(6 * sig) + 1), sig)
     z = np.minimum(z, zmax(0.997))
     root = np.concatenate([pel_xy, z[:, None]], -1)
