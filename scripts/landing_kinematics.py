@@ -76,24 +76,26 @@ def landings(motion) -> dict:
     q[:, 2] += reference_floor_shift(h, q)
     T = len(q)
     fps = float(motion.fps)
+    sides = ("Left", "Right")
+    body = {(s, b): h.body_ids[f"{s}{b}"] for s in sides for b in ("Foot", "Leg", "UpLeg")}
+    geoms = {s: [g for g in h.body_geom_ids if int(m.geom_bodyid[g]) == body[s, "Foot"]] for s in sides}
+    low, xpos = np.empty((T, 2)), np.empty((T, m.nbody, 3))
+    for i in range(T):                          # one forward-kinematics pass over the frames
+        d.qpos[:] = q[i]
+        mujoco.mj_kinematics(m, d)
+        low[i] = [geom_lowest_z(m, d, geoms[s]).min() for s in sides]
+        xpos[i] = d.xpos
     out = {k: [] for k in ("v_td", "a_before", "a_after", "knee", "reach")}
-    for side in ("Left", "Right"):
-        foot, knee, hip = (h.body_ids[f"{side}{s}"] for s in ("Foot", "Leg", "UpLeg"))
-        geoms = [g for g in h.body_geom_ids if int(m.geom_bodyid[g]) == foot]
-        low, ankle, reach = np.empty(T), np.empty((T, 3)), np.empty(T)
-        for i in range(T):
-            d.qpos[:] = q[i]
-            mujoco.mj_kinematics(m, d)
-            low[i] = geom_lowest_z(m, d, geoms).min()
-            ankle[i] = d.xpos[foot]
-            reach[i] = np.linalg.norm(d.xpos[foot] - d.xpos[hip]) / (
-                np.linalg.norm(d.xpos[knee] - d.xpos[hip]) + np.linalg.norm(d.xpos[foot] - d.xpos[knee]))
+    for f, side in enumerate(sides):
+        ankle, knee, hip = (xpos[:, body[side, b]] for b in ("Foot", "Leg", "UpLeg"))
+        reach = np.linalg.norm(ankle - hip, axis=1) / (np.linalg.norm(knee - hip, axis=1)
+                                                       + np.linalg.norm(ankle - knee, axis=1))
         vel = np.gradient(ankle, 1.0 / fps, axis=0)
         acc = np.zeros(T)
         acc[1:-1] = np.linalg.norm(ankle[2:] - 2 * ankle[1:-1] + ankle[:-2], axis=1) * fps * fps
         k = int(m.jnt_dofadr[m.joint(f"{side}Leg").id])
         knee_acc = np.linalg.norm(qacc[:, k:k + 3], axis=1)
-        for t in touchdowns(low < TOUCH_M):
+        for t in touchdowns(low[:, f] < TOUCH_M):
             if t < 6 or t + 4 > T:
                 continue
             out["v_td"].append(np.linalg.norm(vel[t]))

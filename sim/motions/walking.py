@@ -34,6 +34,7 @@ standing before the first step.
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from .. import conventions as cv
 from ..motion import Motion
@@ -264,6 +265,12 @@ def _swing_foot(lf: np.ndarray, stance: np.ndarray, G_shank: np.ndarray, ankle: 
     return cv.quat_fix_sign(out, axis=0)
 
 
+def _smooth_cover(x: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """A smooth version of ``x (T,)`` that (about) covers it: the running maximum over ±3σ, then
+    Gaussian-smoothed with σ = ``sigma_frames``; a narrow peak of ``x`` is widened, not cut down."""
+    return gaussian_smooth(maximum_filter1d(x, size=int(6 * sigma_frames) + 1), sigma_frames)
+
+
 def _local_pitch(q: np.ndarray) -> float:
     """The y (first) angle of the y-x-z Euler decomposition (foot plantarflexion, + = toe down)."""
     return float(cv.quat_to_euler(q, "yxz")[0])
@@ -279,8 +286,6 @@ def _keep_apart(feet: dict, gap: float, toe_off: dict, foot_gap: float, shin_h: 
     comes mostly from turns, where the inner foot's straight swing chord cuts towards the other foot.
     (Clipping ``max(smoothed, need)`` and cutting the push at the swing's ends instead put 200–330 m/s²
     one-frame kinks into the swinging ankle.)"""
-    from scipy.ndimage import maximum_filter1d
-
     from ._common import _seg_dist
 
     sig = 4.0
@@ -309,7 +314,7 @@ def _keep_apart(feet: dict, gap: float, toe_off: dict, foot_gap: float, shin_h: 
             need = np.where(stance, 0.0, need)
             if not np.any(need > 1e-4):
                 break
-            push = gaussian_smooth(maximum_filter1d(need, size=int(6 * sig) + 1), sig) * taper
+            push = _smooth_cover(need, sig) * taper
             a[:, :2] += push[:, None] * lat
 
 
@@ -419,11 +424,8 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
     # for a few frames at each landing and kinked the knee (up to 650 rad/s²). (98.5 % gave smaller knee
     # peaks but lowered the pelvis in double support enough to push the trailing ankle past its
     # dorsiflexion limit.)
-    from scipy.ndimage import maximum_filter1d
-
-    sig = 0.05 * FPS
     excess = np.maximum(z - zmax(0.994), 0.0)
-    z = z - gaussian_smooth(maximum_filter1d(excess, size=int(6 * sig) + 1), sig)
+    z = z - _smooth_cover(excess, 0.05 * FPS)
     z = np.minimum(z, zmax(0.997))
     root = np.concatenate([pel_xy, z[:, None]], -1)
 
