@@ -12,8 +12,12 @@ and the ratio physics / kinematic (target <= 1.5).
 ``--table`` instead prints the issue's figures per walk (the procedural library's walking1-3, seed 0,
 6 s from 2.5 s, and the real walks in ``../shared/data/bvh`` if present, whole): tracking error,
 fall, stance-foot skate, floor penetration, mean residual force (N and % of body weight), and the
-heel-strike peak ratios physics / kinematic of the foot and shank accelerometers
-(:func:`sim.physics.heel_strike_ratio`, mean of the two sides).
+heel-strike peak ratios physics / kinematic of the foot and shank accelerometers over the
+reference's landings (:func:`sim.physics.heel_strike_ratios`, mean of the two sides), the number
+of landings and the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes).
+``--table --landings`` also lists every landing: its frame and foot, how deep the reference's foot
+goes below the floor in the 10 frames from it and how fast it comes down (m/s, the lowest point's
+descent over the frames either side), and the foot and shank peak ratios.
 """
 from __future__ import annotations
 
@@ -58,10 +62,10 @@ def _loop(frames_iter, renderer, hum):
 REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 
 
-def table() -> None:
+def table(landings: bool = False) -> None:
     from sim.humanoid import compile_humanoid
     from sim.motions import library
-    from sim.physics import PhysicsTrackingError, accelerometer_traces, heel_strike_ratio
+    from sim.physics import PhysicsTrackingError, accelerometer_traces, heel_strike_ratios
 
     skel = compile_humanoid().skeleton
     walks = {n: m.slice(150, 510) for n, m in library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()}
@@ -74,8 +78,9 @@ def table() -> None:
             walks[name[:-4]] = prepare_motion(read_bvh(data / name), skel)[0]
     sensors = ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg")
     print("| walk | frames | tracking_error_mm | fell | foot_skate_mm | ground_penetration_max_mm | "
-          "residual_force_mean_n (% weight) | heel strike foot / shank | heel lift frames |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "residual_force_mean_n (% weight) | heel strike foot / shank | landings | extra touchdowns | "
+          "heel lift frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, mo in walks.items():
         try:
             kin, phys, pb = accelerometer_traces(mo, sensors)
@@ -83,13 +88,22 @@ def table() -> None:
             print(f"| {name} | {mo.num_frames} | NOT TRACKED: {e} |")
             continue
         r = pb.log.summary(mo.fps, pb.cfg.fall_height_m)
-        c = np.array(pb.log.foot_contact, bool)
-        ratio = [np.nanmean([heel_strike_ratio(kin[:, 2 * f + k], phys[:, 2 * f + k], c[:, f]) for f in (0, 1)])
-                 for k in (0, 1)]
+        hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))      # sensors: L foot, L shank, R ...
+        ratio = [np.nanmean(hs[[0, 2]]), np.nanmean(hs[[1, 3]])]
         print(f"| {name} | {r['frames']} | {r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | "
               f"{r['foot_skate_mm']:.1f} | {r['ground_penetration_max_mm']:.1f} | {r['residual_force_mean_n']:.0f} "
               f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {ratio[0]:.2f} / {ratio[1]:.2f} | "
-              f"{r['heel_lift_frames']} |")
+              f"{r['landings']} | {r['extra_touchdowns']} | {r['heel_lift_frames']} |")
+        if landings:
+            low = np.array(pb.log.reference_foot_low_m)
+            for f, wins in enumerate(pb.log.landing_windows()):
+                for a, b in wins:
+                    i = a + 3                                          # the reference's touch-down
+                    depth = 1000 * max(-low[i:i + 10, f].min(), 0.0)
+                    speed = (low[i - 1, f] - low[i + 1, f]) * mo.fps / 2
+                    rf, rs = (phys[a:b, 2 * f + k].max() / kin[a:b, 2 * f + k].max() for k in (0, 1))
+                    print(f"|   {'LR'[f]} landing, frame {i} | reference foot {depth:.1f} mm into the floor, "
+                          f"coming down at {speed:.2f} m/s | foot {rf:.2f} / shank {rs:.2f} |")
 
 
 def main(argv=None) -> int:
@@ -99,12 +113,13 @@ def main(argv=None) -> int:
     ap.add_argument("--motion", default=None, help="a BVH file (default: procedural walking)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--table", action="store_true", help="print the issue's figures per walk instead")
+    ap.add_argument("--landings", action="store_true", help="with --table: every landing's figures too")
     a = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
     if a.table:
-        table()
+        table(a.landings)
         return 0
     from sim.humanoid import compile_humanoid
     from sim.physics import PhysicsPlayback

@@ -5,9 +5,10 @@ Each walking motion (procedural ``sim.motions.walking``, seed 0, and/or BVH file
 accelerations, nothing touches the floor) and through the physics simulation (``PhysicsPlayback``:
 the floor stops the foot), and the clean accelerometer magnitude |acc| (m/s², specific force,
 gravity included) of the L_Foot and L_LowLeg (shank) sensors is plotted over a few steps, one
-column per motion, with the frames where the left foot touches the floor (physics) shaded. The
-legend gives :func:`sim.physics.heel_strike_ratio`: the mean peak within ±3 frames of the left
-foot's landings, physics over kinematic.
+column per motion, with the frames where the left foot touches the floor (physics) shaded and the
+left foot's landings (the reference's, one per step) marked by their windows
+(:func:`sim.physics.landing_windows`). The legend gives :func:`sim.physics.heel_strike_ratio`: the
+mean peak in those windows, physics over kinematic.
 
 Usage: ``python scripts/plot_heel_strike.py [--motion procedural|FILE.bvh ...] [--start 2.5]
 [--seconds 3.0] [--out docs/heel_strike.png]`` (default: the procedural walk and, if present, the
@@ -34,8 +35,9 @@ CMU_WALK = ROOT.parent / "shared" / "data" / "bvh" / "cmu_131_01_start_walk_stop
 
 
 def traces(motion_path: str, start: float, seconds: float):
-    """``(t (T,), kin (T, 2), phys (T, 2), contact (T,) bool, name)``: |acc| of :data:`SENSORS`
-    for ``motion_path`` (``'procedural'`` or a BVH file) from ``start`` s for ``seconds`` s."""
+    """``(t (T,), kin (T, 2), phys (T, 2), contact (T,) bool, windows, name)``: |acc| of
+    :data:`SENSORS` for ``motion_path`` (``'procedural'`` or a BVH file) from ``start`` s for
+    ``seconds`` s, and the left foot's landing windows (frame spans)."""
     from sim.humanoid import compile_humanoid
     from sim.physics import accelerometer_traces
 
@@ -54,7 +56,7 @@ def traces(motion_path: str, start: float, seconds: float):
     kin, phys, pb = accelerometer_traces(motion, SENSORS)
     contact = np.array(pb.log.foot_contact, bool)[:, 0]
     t = start + np.arange(len(kin)) / motion.fps
-    return t, kin, phys, contact, motion.name
+    return t, kin, phys, contact, pb.log.landing_windows()[0], motion.name
 
 
 def main(argv=None) -> int:
@@ -76,12 +78,15 @@ def main(argv=None) -> int:
     fig, axes = plt.subplots(len(SENSORS), len(motions), figsize=(7.5 * len(motions), 5.5), squeeze=False,
                              sharex="col")
     for c, path in enumerate(motions):
-        t, kin, phys, contact, name = traces(path, a.start, a.seconds)
+        t, kin, phys, contact, wins, name = traces(path, a.start, a.seconds)
         for k, s in enumerate(SENSORS):
             ax = axes[k, c]
-            r = heel_strike_ratio(kin[:, k], phys[:, k], contact)
+            r = heel_strike_ratio(kin[:, k], phys[:, k], wins)
             ax.fill_between(t, 0, 1, where=contact, transform=ax.get_xaxis_transform(), color="0.9", step="mid",
                             label="left foot on the floor (physics)")
+            for j, (w0, w1) in enumerate(wins):
+                ax.axvspan(t[w0], t[w1 - 1], color="tab:orange", alpha=0.2, lw=0,
+                           label="left landing of the reference: its window" if j == 0 else None)
             ax.plot(t, kin[:, k], color="tab:blue", lw=1.2, label="kinematic")
             ax.plot(t, phys[:, k], color="tab:red", lw=1.2, label=f"physics (landing peaks ×{r:.2f} kinematic)")
             ax.axhline(9.81, color="0.5", lw=0.6, ls=":")

@@ -162,6 +162,8 @@ def _text(r: dict) -> str:
         "(heel/toe points of a foot on the floor, within 1 cm of it)",
         f"    reference heels lifted off a glide: {p['heel_lift_frames']} frames, "
         f"up to {p['heel_lift_max_deg']:.0f} deg",
+        f"    landings (the reference's steps): {p['landings']}; other touchdowns of the simulated feet "
+        f"(bounces, brushes): {p['extra_touchdowns']}",
         f"    residual root force: {r['residual_force_mean_n']:.1f} N mean, {p['residual_force_max_n']:.1f} N max; "
         f"torque {p['residual_torque_mean_nm']:.1f} N m mean",
     ]

@@ -51,11 +51,15 @@ each frame is the mean over the substeps of the frame's window centred on the
 frame time (what an Xsens strap-down integrator outputs, Δv / Δt); the other sensors
 are read at the frame time. A consequence worth knowing: at 60 Hz a frame's reading
 is the velocity change over 1/60 s, so a heel strike reads higher than kinematic
-playback's finite difference only where the reference spreads that change over
-several frames (a soft landing). Where the reference itself stops the heel within a
-frame or two, and its terminal swing decelerates the foot harder just before (the
-procedural walk), the two peaks are alike (``scripts/landing_kinematics.py`` measures
-a reference's landings). Ball-joint limits are off (the reference decides poses, as in
+playback's finite difference only where the reference does not stop the foot at the
+floor itself: it spreads the stop over several frames or drives the foot on into the
+floor (retargeted mocap: 1–5.5 cm deep at some landings). Where the reference stops the
+heel within a frame or two, and its terminal swing decelerates the foot harder just
+before (the procedural walk, most mocap landings), the two peaks are alike
+(``scripts/landing_kinematics.py`` measures a reference's landings). Landings are the
+reference's (:func:`reference_landings`, one per step), not the simulated foot's contact
+onsets: a simulated foot also touches down when it bounces or brushes the floor under
+a reference foot hovering a few millimetres above it (``extra_touchdowns``). Ball-joint limits are off (the reference decides poses, as in
 kinematic playback).
 
 The reference is first **re-grounded** (``reground``): shifted vertically by one
@@ -193,6 +197,8 @@ class PhysicsLog:
         penetration_m: deepest body point below the floor, m.
         foot_points: ``(4, 3)`` heel/toe sole points per frame (:func:`sim.playback.foot_points`), m.
         foot_contact: ``(2,)`` bool per frame: the left, right foot touches the floor.
+        reference_foot_low_m: ``(2,)`` per frame: the lowest point of the left, right foot in
+            the (re-grounded) reference pose, m above the floor (:func:`reference_landings`).
         qpos: ``(nq,)`` simulated MuJoCo ``qpos`` per frame (:meth:`PhysicsPlayback.simulated_motion`).
         reference_shift_m: the constant vertical shift applied to the reference, m.
         heel_lift_frames, heel_lift_max_deg: frames of the reference whose feet
@@ -207,6 +213,7 @@ class PhysicsLog:
     penetration_m: list = field(default_factory=list)
     foot_points: list = field(default_factory=list)
     foot_contact: list = field(default_factory=list)
+    reference_foot_low_m: list = field(default_factory=list)
     qpos: list = field(default_factory=list)
     reference_shift_m: float = 0.0
     heel_lift_frames: int = 0
@@ -217,7 +224,10 @@ class PhysicsLog:
         ``tracking_error_max_mm`` (worst frame), ``fell``, ``foot_skate_mm``,
         ``ground_penetration_max_mm``, ``residual_force_mean_n``, ``residual_force_max_n``,
         ``residual_torque_mean_nm``, ``reference_shift_mm``, ``heel_lift_frames``,
-        ``heel_lift_max_deg``, ``frames``.
+        ``heel_lift_max_deg``, ``landings`` (the reference's, :func:`reference_landings`, both
+        feet), ``extra_touchdowns`` (simulated foot touchdowns, :func:`touchdowns`, outside every
+        landing's window, :func:`landing_windows`: a foot bouncing, or brushing the floor while the
+        reference's stays above it), ``frames``.
 
         ``foot_skate_mm`` is :func:`sim.playback.foot_skate` with a heel/toe point in contact
         when its foot touches the floor in the simulation and the point is within
@@ -243,8 +253,21 @@ class PhysicsLog:
             "reference_shift_mm": float(self.reference_shift_m * 1000.0),
             "heel_lift_frames": int(self.heel_lift_frames),
             "heel_lift_max_deg": float(self.heel_lift_max_deg),
+            **self._landing_counts(),
             "frames": len(self.joint_error_m),
         }
+
+    def landing_windows(self) -> list[list[tuple[int, int]]]:
+        """Per foot (left, right), the :func:`landing_windows` of the reference's landings."""
+        low = np.array(self.reference_foot_low_m, float).reshape(-1, 2)
+        c = np.array(self.foot_contact, bool).reshape(-1, 2)
+        return [landing_windows(reference_landings(low[:, f]), c[:, f]) for f in (0, 1)]
+
+    def _landing_counts(self) -> dict:
+        c = np.array(self.foot_contact, bool).reshape(-1, 2)
+        wins = self.landing_windows()
+        extra = sum(int(not any(a <= i < b for a, b in wins[f])) for f in (0, 1) for i in touchdowns(c[:, f]))
+        return {"landings": sum(len(w) for w in wins), "extra_touchdowns": extra}
 
     def per_frame(self) -> dict:
         """Per-frame residuals for a manifest: ``{'residual_force_n': [...], 'residual_torque_nm': [...]}``
@@ -392,6 +415,7 @@ class PhysicsPlayback:
         self._M = np.zeros((m.nv, m.nv))
         self._foot_geoms = [{g for g in humanoid.body_geom_ids if int(m.geom_bodyid[g]) == humanoid.body_ids[f]}
                             for f in ("LeftFoot", "RightFoot")]
+        self._foot_geom_list = [sorted(g) for g in self._foot_geoms]
         self._mesh_geoms_of: dict[int, list[int]] = {}
         self._mesh_vert: dict[int, np.ndarray] = {}
         for g in humanoid.body_geom_ids:
@@ -627,6 +651,8 @@ class PhysicsPlayback:
             self.log.requested_force_n.append(float(req))
             ref.qpos[:] = self.qpos_ref[i]
             mujoco.mj_kinematics(m, ref)
+            self.log.reference_foot_low_m.append(
+                [float(np.min(geom_lowest_z(m, ref, self._foot_geom_list[f]))) for f in (0, 1)])
             self.log.joint_error_m.append(float(np.linalg.norm(out.xpos[bids] - ref.xpos[bids], axis=1).mean()))
             dz = float(out.xpos[root, 2] - ref.xpos[root, 2])
             self.log.root_height_error_m.append(dz)
@@ -650,6 +676,10 @@ class PhysicsPlayback:
                 substep(i, s)
 
 
+SWING_HEIGHT_M = 0.02
+"""A reference foot whose lowest point is higher than this (m) is in the air for :func:`reference_landings`."""
+
+
 def touchdowns(contact: np.ndarray, min_air: int = 6) -> np.ndarray:
     """Frames where a foot lands: ``contact (T,)`` bool (the foot touches the floor) turns on
     after at least ``min_air`` frames off (a heel rocking onto the toe is not a new landing)."""
@@ -659,19 +689,58 @@ def touchdowns(contact: np.ndarray, min_air: int = 6) -> np.ndarray:
     return np.array([i for i in on if off[i] - off[max(i - min_air, 0)] >= min(min_air, i)], int)
 
 
-def heel_strike_ratio(kinematic: np.ndarray, physics: np.ndarray, contact: np.ndarray, window: int = 3,
-                      min_air: int = 6) -> float:
-    """Mean over the landings (:func:`touchdowns` of ``contact (T,)``) of the peak of
-    ``physics (T,)`` within ±``window`` frames, over the same mean for ``kinematic (T,)``
-    (e.g. accelerometer magnitudes, m/s², of the two playbacks of one motion); nan without a
-    landing clear of the ends."""
-    T = len(contact)
-    f = [i for i in touchdowns(contact, min_air) if window <= i < T - window]
-    if not f:
+def reference_landings(low: np.ndarray, min_air: int = 6, on: float = CONTACT_HEIGHT_M,
+                       swing: float = SWING_HEIGHT_M) -> np.ndarray:
+    """Frames where a reference foot lands, one per step: its lowest point ``low (T,)`` (m above
+    the floor) comes within ``on`` of the floor after a swing, at least ``min_air`` frames higher
+    than ``swing`` since it was last within ``on``. A foot that hovers a few millimetres or
+    rocks in stance does not land again (the simulated foot's contact flag may flicker there)."""
+    out, air, down = [], 0, True
+    for i, z in enumerate(np.asarray(low, float)):
+        if z < on:
+            if not down and air >= min_air:
+                out.append(i)
+            down, air = True, 0
+        elif z > swing:
+            down = False
+            air += 1
+    return np.array(out, int)
+
+
+def landing_windows(landings: np.ndarray, contact: np.ndarray, window: int = 3, lag: int = 10) -> list[tuple[int, int]]:
+    """Frame spans ``[start, stop)`` around each reference landing (:func:`reference_landings`)
+    in which to look for its heel-strike peak: from ``window`` frames before it to ``window``
+    frames after the simulated foot's first contact (``contact (T,)`` bool) within ``lag``
+    frames of it (the simulated foot trails the reference by the tracking delay); landings
+    whose span leaves the clip are dropped."""
+    c = np.asarray(contact, bool)
+    T = len(c)
+    out = []
+    for i in np.asarray(landings, int):
+        j = next((j for j in range(max(i - window, 0), min(i + lag, T)) if c[j]), i)
+        a, b = i - window, max(i, j) + window + 1
+        if a >= 0 and b <= T:
+            out.append((int(a), int(b)))
+    return out
+
+
+def heel_strike_ratio(kinematic: np.ndarray, physics: np.ndarray, windows: list[tuple[int, int]]) -> float:
+    """Mean over the landings of the peak of ``physics (T,)`` within each of ``windows``
+    (:func:`landing_windows`), over the same mean for ``kinematic (T,)`` (e.g. accelerometer
+    magnitudes, m/s², of the two playbacks of one motion); nan without a landing."""
+    if not windows:
         return float("nan")
-    k = np.mean([np.max(kinematic[i - window:i + window + 1]) for i in f])
-    p = np.mean([np.max(physics[i - window:i + window + 1]) for i in f])
+    k = np.mean([np.max(kinematic[a:b]) for a, b in windows])
+    p = np.mean([np.max(physics[a:b]) for a, b in windows])
     return float(p / k)
+
+
+def heel_strike_ratios(kinematic: np.ndarray, physics: np.ndarray, log: "PhysicsLog", feet) -> np.ndarray:
+    """:func:`heel_strike_ratio` per column of ``kinematic, physics (T, S)`` (e.g. the
+    accelerometer magnitudes of S sensors), over the landings of foot ``feet[s]`` (0 left,
+    1 right) in ``log`` (:meth:`PhysicsLog.landing_windows`): ``(S,)``."""
+    wins = log.landing_windows()
+    return np.array([heel_strike_ratio(kinematic[:, s], physics[:, s], wins[f]) for s, f in enumerate(feet)])
 
 
 def accelerometer_traces(motion: Motion, sensors, shape=None) -> tuple[np.ndarray, np.ndarray, "PhysicsPlayback"]:
