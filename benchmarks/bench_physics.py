@@ -14,10 +14,12 @@ and the ratio physics / kinematic (target <= 1.5).
 fall, stance-foot skate, floor penetration, mean residual force (N and % of body weight), and the
 heel-strike peak ratios physics / kinematic of the foot and shank accelerometers over the
 reference's landings (:func:`sim.physics.heel_strike_ratios`, mean of the two sides), the number
-of landings and the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes).
+of landings, the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes) and
+the frames with neither simulated foot on the floor (``airborne_frames``).
 ``--table --landings`` also lists every landing: its frame and foot, how deep the reference's foot
 goes below the floor in the 10 frames from it and how fast it comes down (m/s, the lowest point's
-descent over the frames either side), and the foot and shank peak ratios.
+descent over the frames either side), and the foot and shank peak ratios; and in how many of the
+airborne frames the reference has a foot within 5 mm of the floor.
 """
 from __future__ import annotations
 
@@ -79,8 +81,8 @@ def table(landings: bool = False) -> None:
     sensors = ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg")
     print("| walk | frames | tracking_error_mm | fell | foot_skate_mm | ground_penetration_max_mm | "
           "residual_force_mean_n (% weight) | heel strike foot / shank | landings | extra touchdowns | "
-          "heel lift frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "airborne frames | heel lift frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, mo in walks.items():
         try:
             kin, phys, pb = accelerometer_traces(mo, sensors)
@@ -93,9 +95,12 @@ def table(landings: bool = False) -> None:
         print(f"| {name} | {r['frames']} | {r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | "
               f"{r['foot_skate_mm']:.1f} | {r['ground_penetration_max_mm']:.1f} | {r['residual_force_mean_n']:.0f} "
               f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {ratio[0]:.2f} / {ratio[1]:.2f} | "
-              f"{r['landings']} | {r['extra_touchdowns']} | {r['heel_lift_frames']} |")
+              f"{r['landings']} | {r['extra_touchdowns']} | {r['airborne_frames']} | {r['heel_lift_frames']} |")
         if landings:
             low = np.array(pb.log.reference_foot_low_m)
+            air = ~np.array(pb.log.foot_contact, bool).any(axis=1)
+            print(f"|   airborne frames: {air.sum()}, in {np.count_nonzero(low[air].min(axis=1) < 0.005)} of them "
+                  "the reference has a foot within 5 mm of the floor |")
             for f, wins in enumerate(pb.log.landing_windows()):
                 for a, b in wins:
                     i = a + 3                                          # the reference's touch-down
@@ -137,8 +142,10 @@ def main(argv=None) -> int:
         for _ in range(a.repeats):
             t_kin.append(_loop(iter_playback(kin, motion), renderer, kin))
             phys = compile_humanoid(cameras=rig)       # its own model: physics changes the timestep
-            pb = PhysicsPlayback(phys, motion)
-            t_phys.append(_loop(pb, renderer, phys))
+            t0 = time.perf_counter()
+            pb = PhysicsPlayback(phys, motion)          # its set-up (re-grounding, planting) counts too
+            setup = (time.perf_counter() - t0) / max(motion.num_frames, 1)
+            t_phys.append(setup + _loop(pb, renderer, phys))
     finally:
         renderer.close()
     k, p = float(np.median(t_kin)) * 1e3, float(np.median(t_phys)) * 1e3

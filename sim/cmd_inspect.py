@@ -160,10 +160,12 @@ def _text(r: dict) -> str:
         f"    ground penetration max: {r['ground_penetration_max_mm']:.1f} mm",
         f"    foot skate: {r['foot_skate_mm']:.1f} mm per contact phase "
         "(heel/toe points of a foot on the floor, within 1 cm of it)",
+        f"    reference stance feet planted on the floor: root shifted up to {p['plant_root_max_mm']:.1f} mm, "
+        f"a foot up to {p['plant_foot_max_mm']:.1f} mm",
         f"    reference heels lifted off a glide: {p['heel_lift_frames']} frames, "
         f"up to {p['heel_lift_max_deg']:.0f} deg",
         f"    landings (the reference's steps): {p['landings']}; other touchdowns of the simulated feet "
-        f"(bounces, brushes): {p['extra_touchdowns']}",
+        f"(bounces, brushes): {p['extra_touchdowns']}; frames with neither foot on the floor: {p['airborne_frames']}",
         f"    residual root force: {r['residual_force_mean_n']:.1f} N mean, {p['residual_force_max_n']:.1f} N max; "
         f"torque {p['residual_torque_mean_nm']:.1f} N m mean",
     ]

@@ -59,8 +59,8 @@ before (the procedural walk, most mocap landings), the two peaks are alike
 (``scripts/landing_kinematics.py`` measures a reference's landings). Landings are the
 reference's (:func:`reference_landings`, one per step), not the simulated foot's contact
 onsets: a simulated foot also touches down when it bounces or brushes the floor under
-a reference foot hovering a few millimetres above it (``extra_touchdowns``). Ball-joint limits are off (the reference decides poses, as in
-kinematic playback).
+a reference foot hovering a few millimetres above it (``extra_touchdowns``).
+Ball-joint limits are off (the reference decides poses, as in kinematic playback).
 
 The reference is first **re-grounded** (``reground``): shifted vertically by one
 constant so that the median over frames of the body's lowest point (the
@@ -68,7 +68,13 @@ humanoid's own feet, not the source skeleton's toe markers) is on the floor; a
 retargeted clip whose feet hover or sink a few centimetres would otherwise make
 the body drop or be pushed up for the whole clip. The shift is reported
 (``reference_shift_mm``) and the tracking errors are against the shifted
-reference. Then heels that the reference glides along the floor faster than
+reference. Then its stance feet are planted on the floor frame by frame
+(:func:`plant_stance_feet`; reported as ``plant_root_max_mm`` / ``plant_foot_max_mm``): a
+retargeted clip's stance feet hover over it or sink into it where the source's legs and
+floor differ from the humanoid's (CMU 131_01: both reference feet more than 5 mm up in 36 %
+of the frames, a landing foot 55 mm down; 5 % and 11 mm once planted), which the body
+would fall through, or be stopped from, at the speed the reference drives it. Then heels
+that the reference glides along the floor faster than
 ``glide_speed`` are lifted clear by pitching the foot toe-down
 (:func:`clear_gliding_heels`; reported as ``heel_lift_frames`` / ``heel_lift_max_deg``):
 the Bandai walk's source slides each landing heel 20–25 cm over the floor at up to
@@ -148,6 +154,9 @@ class PhysicsConfig:
         residual_torque_cap: the applied residual torque is at most this × weight × 1 m.
         reground: shift the reference vertically so its feet stand on the floor
             (see the module docstring).
+        plant_feet: put the reference's stance feet on the floor, frame by frame
+            (:func:`plant_stance_feet`: the root's height, and the leg of a stance foot lower
+            than the other's).
         glide_speed: reference heels on the floor moving horizontally faster than this (m/s)
             are lifted clear (:func:`clear_gliding_heels`; 0 = off). Real heels touch down
             at well under 1 m/s.
@@ -174,6 +183,7 @@ class PhysicsConfig:
     residual_force_cap: float = 0.4
     residual_torque_cap: float = 0.4
     reground: bool = True
+    plant_feet: bool = True
     glide_speed: float = 1.0
     hold_orientation: bool = True
     fall_height_m: float = 0.10
@@ -203,6 +213,8 @@ class PhysicsLog:
         reference_shift_m: the constant vertical shift applied to the reference, m.
         heel_lift_frames, heel_lift_max_deg: frames of the reference whose feet
             :func:`clear_gliding_heels` pitched, and the largest angle, degrees.
+        plant_root_max_mm, plant_foot_max_mm: the largest vertical shift
+            :func:`plant_stance_feet` gave the reference's root and a stance foot, mm.
     """
 
     residual_force_n: list = field(default_factory=list)
@@ -218,16 +230,19 @@ class PhysicsLog:
     reference_shift_m: float = 0.0
     heel_lift_frames: int = 0
     heel_lift_max_deg: float = 0.0
+    plant_root_max_mm: float = 0.0
+    plant_foot_max_mm: float = 0.0
 
     def summary(self, fps: float, fall_height_m: float = 0.10) -> dict:
         """The keys ``inspect --physics`` reports (mm and N): ``tracking_error_mm`` (mean),
         ``tracking_error_max_mm`` (worst frame), ``fell``, ``foot_skate_mm``,
         ``ground_penetration_max_mm``, ``residual_force_mean_n``, ``residual_force_max_n``,
         ``residual_torque_mean_nm``, ``reference_shift_mm``, ``heel_lift_frames``,
-        ``heel_lift_max_deg``, ``landings`` (the reference's, :func:`reference_landings`, both
+        ``heel_lift_max_deg``, ``plant_root_max_mm``, ``plant_foot_max_mm``, ``landings`` (the reference's, :func:`reference_landings`, both
         feet), ``extra_touchdowns`` (simulated foot touchdowns, :func:`touchdowns`, outside every
         landing's window, :func:`landing_windows`: a foot bouncing, or brushing the floor while the
-        reference's stays above it), ``frames``.
+        reference's stays above it), ``airborne_frames`` (neither simulated foot touches the floor),
+        ``frames``.
 
         ``foot_skate_mm`` is :func:`sim.playback.foot_skate` with a heel/toe point in contact
         when its foot touches the floor in the simulation and the point is within
@@ -253,6 +268,8 @@ class PhysicsLog:
             "reference_shift_mm": float(self.reference_shift_m * 1000.0),
             "heel_lift_frames": int(self.heel_lift_frames),
             "heel_lift_max_deg": float(self.heel_lift_max_deg),
+            "plant_root_max_mm": float(self.plant_root_max_mm),
+            "plant_foot_max_mm": float(self.plant_foot_max_mm),
             **self._landing_counts(),
             "frames": len(self.joint_error_m),
         }
@@ -267,7 +284,8 @@ class PhysicsLog:
         c = np.array(self.foot_contact, bool).reshape(-1, 2)
         wins = self.landing_windows()
         extra = sum(int(not any(a <= i < b for a, b in wins[f])) for f in (0, 1) for i in touchdowns(c[:, f]))
-        return {"landings": sum(len(w) for w in wins), "extra_touchdowns": extra}
+        return {"landings": sum(len(w) for w in wins), "extra_touchdowns": extra,
+                "airborne_frames": int(np.count_nonzero(~c.any(axis=1)))}
 
     def per_frame(self) -> dict:
         """Per-frame residuals for a manifest: ``{'residual_force_n': [...], 'residual_torque_nm': [...]}``
@@ -288,6 +306,138 @@ def reference_floor_shift(humanoid: Humanoid, qpos: np.ndarray) -> float:
         mujoco.mj_kinematics(m, d)
         low[i] = geom_lowest_z(m, d, geoms).min()
     return -float(np.median(low)) if len(low) else 0.0
+
+
+def _body_mesh_vertices(humanoid: Humanoid, name: str) -> np.ndarray:
+    """``(n, 3)`` the mesh vertices of body ``name``'s geoms in the body frame, m."""
+    m = humanoid.model
+    b = humanoid.body_ids[name]
+    verts = []
+    for g in humanoid.body_geom_ids:
+        if int(m.geom_bodyid[g]) != b or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        a = m.mesh_vertadr[m.geom_dataid[g]]
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, m.geom_quat[g])
+        verts.append(m.geom_pos[g] + np.asarray(m.mesh_vert[a:a + m.mesh_vertnum[m.geom_dataid[g]]], float)
+                     @ R.reshape(3, 3).T)
+    return np.vstack(verts) if verts else np.zeros((0, 3))
+
+
+def _two_bone(m: mujoco.MjModel, d: mujoco.MjData, hb: int, kb: int, ab: int, hq: int, kq: int,
+              target: np.ndarray) -> None:
+    """Move the ankle (body ``ab``) of the leg hip ``hb`` – knee ``kb`` to ``target`` (world, m),
+    analytically: the knee flexes about its own y axis (the lateral axis of the world-aligned
+    rest frame; positive = the shank swings back) to the hip–target distance (law of cosines,
+    within reach), then the hip turns the leg onto the target by the least rotation. Changes
+    ``d.qpos`` (the hip and knee ball joints at ``hq``, ``kq``) and runs ``mj_kinematics``."""
+    H, K, A = d.xpos[hb].copy(), d.xpos[kb].copy(), d.xpos[ab].copy()
+    l1, l2 = np.linalg.norm(K - H), np.linalg.norm(A - K)
+    dist = np.clip(np.linalg.norm(target - H), abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4)
+    cur = np.arccos(np.clip(np.dot(H - K, A - K) / (l1 * l2), -1.0, 1.0))        # interior knee angle
+    want = np.arccos(np.clip((l1 * l1 + l2 * l2 - dist * dist) / (2 * l1 * l2), -1.0, 1.0))
+    flex = cur - want
+    d.qpos[kq:kq + 4] = cv.quat_mul(d.qpos[kq:kq + 4],
+                                    cv.axis_angle_to_quat(np.array([0.0, 1.0, 0.0]), flex))
+    mujoco.mj_kinematics(m, d)
+    a, b = d.xpos[ab] - H, target - H
+    axis = np.cross(a, b)
+    n = np.linalg.norm(axis)
+    if n > 1e-12:
+        ang = np.arctan2(n, np.dot(a, b))
+        turn = cv.axis_angle_to_quat(axis / n, ang)                  # world rotation, a -> b
+        hip_world = cv.quat_mul(turn, d.xquat[hb])
+        parent = d.xquat[int(m.body_parentid[hb])]
+        d.qpos[hq:hq + 4] = cv.quat_mul(cv.quat_conj(parent), hip_world)
+        mujoco.mj_kinematics(m, d)
+
+
+def plant_stance_feet(humanoid: Humanoid, qpos: np.ndarray, fps: float, stance_height: float = 0.03,
+                      stance_speed: float = 0.3, smooth_s: float = 0.05, max_shift: float = 0.08,
+                      iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Put the reference's stance feet on the floor z = 0; returns ``(root (T,), feet (T, 2))``,
+    the vertical shifts (m) applied to the root and to the left, right foot (``qpos (T, nq)``
+    is changed in place).
+
+    A retargeted clip's stance feet hover over the floor or sink into it by a few centimetres
+    where the source's legs and floor differ from the humanoid's (CMU 131_01 on the default
+    humanoid: a stance foot 25 mm up in single support, another 55 mm down after a landing;
+    the recording's floor also drifts). Played through physics, a hovering stance leaves the
+    body in free fall (both feet off the floor: 10 % of that clip's frames) and it lands hard;
+    a sinking foot is stopped by the floor at the speed the reference drove it down. Here a
+    foot is in stance where its lowest point is below ``stance_height`` (m) and moves slower
+    than ``stance_speed`` (m/s). Per frame with a stance foot, the root
+    moves vertically so that the highest stance foot touches the floor (interpolated across
+    frames without one, so a jump or a flight phase keeps its height profile), and every
+    other stance foot is raised by shortening its leg (the knee flexed to the hip–ankle
+    distance and the hip turned onto the target, analytically, then hip and knee flexion
+    refined by ``iterations`` damped least-squares steps on the foot's position), and the ankle
+    restores the foot's orientation. Both shifts are smoothed over ``smooth_s`` (Gaussian
+    σ, s) and capped at ``max_shift`` (m). A foot in the air is carried by the root shift
+    only.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    m = humanoid.model
+    d = mujoco.MjData(m)
+    T = len(qpos)
+    feet = ("LeftFoot", "RightFoot")
+    root_shift, foot_shift = np.zeros(T), np.zeros((T, 2))
+    if T < 3:
+        return root_shift, foot_shift
+    V = [_body_mesh_vertices(humanoid, n) for n in feet]
+    fb = [humanoid.body_ids[n] for n in feet]
+    z = np.empty((T, 2))
+    xy = np.empty((T, 2, 2))
+    for i in range(T):
+        d.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(m, d)
+        for f in (0, 1):
+            R = d.xmat[fb[f]].reshape(3, 3)
+            z[i, f] = (d.xpos[fb[f]] + V[f] @ R.T)[:, 2].min() if len(V[f]) else d.xpos[fb[f], 2]
+            xy[i, f] = d.xpos[fb[f], :2]
+    speed = np.linalg.norm(np.gradient(xy, 1.0 / fps, axis=0), axis=-1)           # (T, 2)
+    speed = np.hypot(speed, np.gradient(z, 1.0 / fps, axis=0))                      # and vertically
+    stance = (z < stance_height) & (speed < stance_speed)
+    sigma = max(smooth_s * fps, 1e-6)
+    any_st = stance.any(axis=1)
+    if not any_st.any():
+        return root_shift, foot_shift
+    top = np.where(stance, z, -np.inf).max(axis=1)                                # highest stance foot
+    idx = np.flatnonzero(any_st)
+    root_shift = np.clip(gaussian_filter1d(np.interp(np.arange(T), idx, -top[idx]), sigma, mode="nearest"),
+                         -max_shift, max_shift)
+    qpos[:, 2] += root_shift
+    zr = z + root_shift[:, None]
+    foot_shift = np.clip(gaussian_filter1d(np.where(stance, -zr, 0.0), sigma, axis=0, mode="nearest"),
+                         -max_shift, max_shift)
+    foot_shift[np.abs(foot_shift) < 1e-4] = 0.0
+    for f, side in enumerate(("Left", "Right")):
+        hip, knee, ankle = (m.joint(f"{side}{j}") for j in ("UpLeg", "Leg", "Foot"))
+        hb, kb = int(m.jnt_bodyid[hip.id]), int(m.jnt_bodyid[knee.id])
+        hq, kq, aq = (int(j.qposadr[0]) for j in (hip, knee, ankle))
+        cols = [int(hip.dofadr[0]) + k for k in range(3)] + [int(knee.dofadr[0]) + 1]   # knee: flexion (y)
+        jp = np.zeros((3, m.nv))
+        dq = np.zeros(m.nv)
+        for i in np.flatnonzero(foot_shift[:, f]):
+            d.qpos[:] = qpos[i]
+            mujoco.mj_kinematics(m, d)
+            target = d.xpos[fb[f]] + [0.0, 0.0, foot_shift[i, f]]
+            quat = d.xquat[fb[f]].copy()
+            _two_bone(m, d, hb, kb, fb[f], hq, kq, target)
+            for _ in range(iterations):          # refine (the leg is bent now: no singularity)
+                e = target - d.xpos[fb[f]]
+                if np.linalg.norm(e) < 1e-5:
+                    break
+                mujoco.mj_jacBody(m, d, jp, None, fb[f])
+                J = jp[:, cols]
+                dq[:] = 0.0
+                dq[cols] = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), e)
+                mujoco.mj_integratePos(m, d.qpos, dq, 1.0)
+                mujoco.mj_kinematics(m, d)
+            d.qpos[aq:aq + 4] = cv.quat_mul(cv.quat_conj(d.xquat[kb]), quat)     # the foot's orientation back
+            qpos[i] = d.qpos
+    return root_shift, foot_shift
 
 
 def clear_gliding_heels(humanoid: Humanoid, qpos: np.ndarray, fps: float, glide_speed: float,
@@ -319,16 +469,7 @@ def clear_gliding_heels(humanoid: Humanoid, qpos: np.ndarray, fps: float, glide_
     Ry[:, 0, 0], Ry[:, 0, 2], Ry[:, 1, 1], Ry[:, 2, 0], Ry[:, 2, 2] = c, s, 1.0, -s, c
     for f, name in enumerate(("LeftFoot", "RightFoot")):
         b = humanoid.body_ids[name]
-        verts = []
-        for g in humanoid.body_geom_ids:               # the foot's mesh vertices, body frame
-            if int(m.geom_bodyid[g]) != b or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
-                continue
-            a = m.mesh_vertadr[m.geom_dataid[g]]
-            R = np.zeros(9)
-            mujoco.mju_quat2Mat(R, m.geom_quat[g])
-            verts.append(m.geom_pos[g] + np.asarray(m.mesh_vert[a:a + m.mesh_vertnum[m.geom_dataid[g]]], float)
-                         @ R.reshape(3, 3).T)
-        V = np.vstack(verts) if verts else np.zeros((0, 3))
+        V = _body_mesh_vertices(humanoid, name)
         rear = V[:, 0] < 0.0
         if not rear.any():
             continue
@@ -397,10 +538,18 @@ class PhysicsPlayback:
         if cfg.reground and len(self.qpos_ref):
             self.log.reference_shift_m = reference_floor_shift(humanoid, self.qpos_ref)
             self.qpos_ref[:, 2] += self.log.reference_shift_m
+        changed = False
+        if cfg.plant_feet and len(self.qpos_ref):
+            root, feet = plant_stance_feet(humanoid, self.qpos_ref, self.fps)
+            self.log.plant_root_max_mm = float(np.max(np.abs(root), initial=0.0) * 1000.0)
+            self.log.plant_foot_max_mm = float(np.max(np.abs(feet), initial=0.0) * 1000.0)
+            changed = True
         if cfg.glide_speed > 0 and len(self.qpos_ref):
             pitch = clear_gliding_heels(humanoid, self.qpos_ref, self.fps, cfg.glide_speed)
             self.log.heel_lift_frames = int(np.count_nonzero(pitch.max(axis=1) > 0))
             self.log.heel_lift_max_deg = float(np.rad2deg(pitch.max(initial=0.0)))
+            changed = True
+        if changed:
             self.qvel_ref, self.qacc_ref = differentiate_qpos(m, self.qpos_ref, 1.0 / self.fps)
         self.acc_adr = np.concatenate([np.arange(m.nsensordata)[humanoid.sensor_adr[k]]
                                        for k in humanoid.sensor_adr if k[1] == "acc"])

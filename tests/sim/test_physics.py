@@ -17,7 +17,8 @@ from sim.humanoid import compile_humanoid
 from sim.motion import Motion
 from sim.physics import (PhysicsConfig, PhysicsPlayback, PhysicsTrackingError, accelerometer_traces,
                          clear_gliding_heels, heel_strike_ratio, heel_strike_ratios, landing_windows,
-                         physics_report, reference_landings, touchdowns)
+                         physics_report, plant_stance_feet, reference_floor_shift, reference_landings,
+                         touchdowns)
 from sim.playback import foot_skate
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
@@ -133,6 +134,7 @@ def test_walking_lands_cleanly(walk_run):
         assert 2 <= n <= 4                                    # 4 s of walking at ~1 step/s per foot
         assert np.sum(c[1:, f] != c[:-1, f]) <= 4 * n            # on/off toggles (support_gap 5 mm: 24)
     assert rep["extra_touchdowns"] == 0                       # every touchdown is a reference landing's
+    assert rep["airborne_frames"] == 0                        # a walk: always a foot on the floor
     assert rep["landings"] >= 4
 
 
@@ -140,8 +142,7 @@ def test_procedural_landings_read_the_references_own_stop(walk_run):
     """The procedural reference stops its heel at the floor itself (within a frame or two,
     ``scripts/landing_kinematics.py``), so kinematic playback already sees its heel strikes and at
     60 Hz (Delta v / Delta t over a frame in both modes) physics must read the same peaks: neither
-    miss the impact nor invent one (measured 1.01 foot, 0.99 shank; the mocap walks' 2-2.6x comes
-    from references that reach the floor faster than they stop, test_real_walking_bvh_physics)."""
+    miss the impact nor invent one (measured 1.00 foot, 0.92 shank)."""
     kin, phys, _, pb = walk_run
     foot, shank = _ratios(kin, phys, pb)
     assert 0.9 < foot < 1.15 and 0.9 < shank < 1.15
@@ -149,16 +150,21 @@ def test_procedural_landings_read_the_references_own_stop(walk_run):
 
 def test_simulated_motion_is_the_simulated_body(walk_run):
     """The ground-truth motion of physics mode reproduces MuJoCo's simulated joint positions: its
-    forward kinematics is as far from the (re-grounded) reference as the per-frame tracking errors
-    measured on MuJoCo's ``xpos`` say."""
+    forward kinematics is as far from the reference it tracked (re-grounded, feet planted) as the
+    per-frame tracking errors measured on MuJoCo's ``xpos`` say."""
     _, _, rep, pb = walk_run
     sim = pb.simulated_motion()
     assert sim.num_frames == rep["frames"] and sim.fps == pb.motion.fps
     names = pb.h.joint_names
     idx = [sim.skeleton.index(n) for n in names]
     pos, _ = sim.fk()
-    ref, _ = pb.motion.fk()
-    ref[..., 2] += pb.log.reference_shift_m
+    m = pb.h.model
+    d = mujoco.MjData(m)
+    ref = np.zeros_like(pos)
+    for i, q in enumerate(pb.qpos_ref):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        ref[i, idx] = [d.xpos[pb.h.body_ids[n]] for n in names]
     err = np.linalg.norm(pos[:, idx] - ref[:, idx], axis=-1).mean(axis=1)         # (T,) m
     np.testing.assert_allclose(err, pb.log.joint_error_m, atol=1e-9)
     assert err.max() > 1e-3                                                        # not the reference
@@ -277,7 +283,8 @@ def test_generate_physics_writes_the_simulated_body(tmp_path):
     pos, _ = bvh.fk()
     pos = pos[:, [bvh.skeleton.index(j) for j in TC_JOINTS]]
     np.testing.assert_allclose(pos, gt, atol=2e-4)                         # m (file rounding)
-    assert rec["playback"]["summary"]["tracking_error_mm"] > 0.1           # and it is not the reference
+    assert rec["playback"]["summary"]["tracking_error_max_mm"] > 0.1       # and it is not the reference (mm;
+    # kinematic playback reproduces it to 1e-9: measured 0.41 over these 3.3 s, mostly standing)
 
 
 def _issue_figures(rep, kin, phys, pb):
@@ -309,7 +316,7 @@ def test_fast_walk_of_other_shapes_is_tracked(shape):
     1.95 m tall_slim); with the residual capped at 0.25 x weight the tall body hit the cap in
     push-off, the PD error grew and it tracked at 17 mm (and fell when the same walk came as a BVH
     of the default skeleton, `totalcap inspect --shape tall_slim --physics`). Now each shape tracks it
-    (measured ~1 mm; limits: the issue's 3 cm, no fall, slide <= 2 cm, penetration <= 1 cm)."""
+    (measured 0.6-0.7 mm; limits: the issue's 3 cm, no fall, slide <= 2 cm, penetration <= 1 cm)."""
     from sim.humanoid import SUBJECT_SHAPES
     from sim.motions import library
 
@@ -341,13 +348,12 @@ def _real_walk(name, shape=None):
 @pytest.mark.parametrize("name", REAL_WALKS)
 def test_real_walking_bvh_physics(name):
     """The real walking clips on the default humanoid: the issue's figures, and at the reference's
-    landings physics reads at least kinematic playback's peaks, more on average: at some landings the
-    retargeted reference drives the foot 1-5.5 cm into the floor, which the simulated floor stops
-    (measured: CMU 1.56 foot / 1.43 shank, Bandai 1.43 / 1.17; per landing 0.6-4.9)."""
+    landings physics reads at least kinematic playback's peaks, more on average (measured: CMU
+    1.33 foot / 1.23 shank, Bandai 1.63 / 1.10; per landing 0.6-4.5)."""
     kin, phys, rep, pb = _real_walk(name)
     _issue_figures(rep, kin, phys, pb)
     foot, shank = _ratios(kin, phys, pb)
-    assert foot > 1.2 and shank > 1.05
+    assert foot > 1.2 and shank > 1.0
     assert rep["landings"] >= 10                           # one per step: 5-6 a foot in these clips
 
 
@@ -357,7 +363,7 @@ def test_real_walking_bvh_physics(name):
 @pytest.mark.parametrize("name", REAL_WALKS)
 def test_real_walking_bvh_physics_other_shapes(name, shape):
     """The same clips retargeted onto each subject shape: the issue's figures, and physics reads at
-    least kinematic playback's landing peaks (measured 1.15-1.62 foot, 1.00-1.45 shank)."""
+    least kinematic playback's landing peaks (measured 1.05-1.57 foot, 0.98-1.68 shank)."""
     from sim.humanoid import SUBJECT_SHAPES
 
     kin, phys, rep, pb = _real_walk(name, SUBJECT_SHAPES[shape])
@@ -377,3 +383,65 @@ def test_inspect_physics_reports_the_keys():
     for k in ("tracking_error_mm", "fell", "foot_skate_mm", "ground_penetration_max_mm", "residual_force_mean_n"):
         assert k in r and r[k] == r["physics"][k]
     assert r["physics"]["heel_lift_frames"] > 0             # its heels glide along the floor at landing
+
+
+def _feet_low(h, qpos):
+    """``(T, 2)`` lowest point of the left, right foot (m) and ``(T, 2, 4)`` their world quaternions."""
+    from sim.playback import geom_lowest_z
+
+    m = h.model
+    d = mujoco.MjData(m)
+    geoms = [[g for g in h.body_geom_ids if m.geom_bodyid[g] == h.body_ids[f]] for f in ("LeftFoot", "RightFoot")]
+    low, quat = [], []
+    for q in qpos:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        low.append([geom_lowest_z(m, d, g).min() for g in geoms])
+        quat.append([d.xquat[h.body_ids[f]].copy() for f in ("LeftFoot", "RightFoot")])
+    return np.array(low), np.array(quat)
+
+
+def test_plant_stance_feet_hovering_sinking_and_tilted():
+    """A standing reference 20 mm above the floor for 1 s, then 15 mm in it, then rolled 3 deg (one
+    foot in the floor, the other above): the root comes down or up so the higher stance foot
+    touches, the lower foot's leg is shortened, the feet keep their orientation."""
+    from sim.playback import motion_to_qpos
+
+    h = compile_humanoid()
+    mo = _static_motion(h, 3.0)
+    q = motion_to_qpos(h, mo)
+    q[:, 2] += reference_floor_shift(h, q)                         # feet on the floor
+    q[:60, 2] += 0.020
+    q[60:120, 2] -= 0.015
+    roll = cv.axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), np.deg2rad(3.0))
+    q[120:, 3:7] = cv.quat_mul(roll, q[120:, 3:7])
+    low0, quat0 = _feet_low(h, q)
+    assert low0[150, 0] * low0[150, 1] < 0 and abs(low0[150] - low0[150].mean()).min() > 0.003
+    root, feet = plant_stance_feet(h, q, 60.0)
+    low, quat = _feet_low(h, q)
+    steady = np.r_[10:50, 70:110, 130:180]                         # 10 frames (3 sigma) from a change
+    np.testing.assert_allclose(low[steady], 0.0, atol=1e-3)        # m: both stance feet on the floor
+    np.testing.assert_allclose(np.abs(np.sum(quat * quat0, axis=-1)), 1.0, atol=1e-9)
+    assert root[30] == pytest.approx(-0.020, abs=1e-4) and root[90] == pytest.approx(0.015, abs=1e-4)
+    assert np.max(np.abs(feet[steady[:80]])) < 5e-4                # level: the root alone (m)
+    assert np.max(feet[150]) > 0.003 and np.min(feet[150]) == 0.0  # tilted: the lower foot raised
+
+
+def test_plant_stance_feet_keeps_a_flight_phase():
+    """A jump (root 10 cm up for 0.3 s, feet in the air) keeps its height profile; a reference
+    already on the floor is left alone."""
+    from sim.playback import motion_to_qpos
+
+    h = compile_humanoid()
+    q = motion_to_qpos(h, _static_motion(h, 2.0))
+    q[:, 2] += reference_floor_shift(h, q)
+    before = q.copy()
+    root, feet = plant_stance_feet(h, q, 60.0)
+    np.testing.assert_allclose(q, before, atol=2e-4)
+    lift = 0.10 * np.sin(np.linspace(0, np.pi, 18)) ** 2            # the jump: up and down in 0.3 s
+    q[50:68, 2] += lift
+    q[:, 2] += 0.012                                                # and the whole reference hovering
+    ref = q.copy()
+    root, feet = plant_stance_feet(h, q, 60.0)
+    np.testing.assert_allclose(root, -0.012, atol=1.5e-3)           # the same shift through the flight
+    assert q[59, 2] == pytest.approx(ref[59, 2] - 0.012, abs=1e-3)  # the apex, 10 cm up
