@@ -16,7 +16,8 @@ heel-strike peak ratios physics / kinematic of the foot and shank accelerometers
 reference's landings (:func:`sim.physics.heel_strike_ratios`, mean of the two sides), the number
 of landings, the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes) and
 the frames with neither simulated foot on the floor (``airborne_frames``).
-``--table --landings`` also lists every landing: its frame and foot, how deep the reference's foot
+``--table --root-weight W`` plays with ``PhysicsConfig(root_weight=W)`` (0: the plain kinetic-energy
+contact correction). ``--table --landings`` also lists every landing: its frame and foot, how deep the reference's foot
 goes below the floor in the 10 frames from it and how fast it comes down (m/s, the lowest point's
 descent over the frames either side), and the foot and shank peak ratios; and in how many of the
 airborne frames the reference has a foot within 5 mm of the floor.
@@ -64,10 +65,10 @@ def _loop(frames_iter, renderer, hum):
 REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 
 
-def table(landings: bool = False) -> None:
+def table(landings: bool = False, root_weight: float | None = None) -> None:
     from sim.humanoid import compile_humanoid
     from sim.motions import library
-    from sim.physics import PhysicsTrackingError, accelerometer_traces, heel_strike_ratios
+    from sim.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces, heel_strike_ratios
 
     skel = compile_humanoid().skeleton
     walks = {n: m.slice(150, 510) for n, m in library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()}
@@ -85,7 +86,8 @@ def table(landings: bool = False) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, mo in walks.items():
         try:
-            kin, phys, pb = accelerometer_traces(mo, sensors)
+            cfg = None if root_weight is None else PhysicsConfig(root_weight=root_weight)
+            kin, phys, pb = accelerometer_traces(mo, sensors, cfg=cfg)
         except PhysicsTrackingError as e:
             print(f"| {name} | {mo.num_frames} | NOT TRACKED: {e} |")
             continue
@@ -99,8 +101,11 @@ def table(landings: bool = False) -> None:
         if landings:
             low = np.array(pb.log.reference_foot_low_m)
             air = ~np.array(pb.log.foot_contact, bool).any(axis=1)
+            req = np.array(pb.log.requested_force_n)[air]
             print(f"|   airborne frames: {air.sum()}, in {np.count_nonzero(low[air].min(axis=1) < 0.005)} of them "
-                  "the reference has a foot within 5 mm of the floor |")
+                  "the reference has a foot within 5 mm of the floor"
+                  + (f"; residual force asked for in them {req.min():.0f}-{req.max():.0f} N" if air.any() else "")
+                  + " |")
             for f, wins in enumerate(pb.log.landing_windows()):
                 for a, b in wins:
                     i = a + 3                                          # the reference's touch-down
@@ -119,12 +124,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--table", action="store_true", help="print the issue's figures per walk instead")
     ap.add_argument("--landings", action="store_true", help="with --table: every landing's figures too")
+    ap.add_argument("--root-weight", type=float, default=None,
+                    help="with --table: PhysicsConfig.root_weight (default: the config's default)")
     a = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
     if a.table:
-        table(a.landings)
+        table(a.landings, a.root_weight)
         return 0
     from sim.humanoid import compile_humanoid
     from sim.physics import PhysicsPlayback

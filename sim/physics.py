@@ -15,8 +15,9 @@ contact-consistent computed-torque controller, every physics substep:
    carried by its body into the reference pose, higher than ``release_height`` or
    moving up faster than ``release_speed`` — heel off, toe off, a step) the contact
    point must not accelerate into the floor or along it, only have its velocity damped:
-   ``q̈_c = q̈_d − M⁻¹Jᵀ (J M⁻¹ Jᵀ + δ)⁻¹ (J q̈_d − a*)``, ``a* = −Kd J q̇``, the least
-   change in the kinetic-energy metric. A body held at a single point also keeps its
+   ``q̈_c = q̈_d − W⁻¹Jᵀ (J W⁻¹ Jᵀ + δ)⁻¹ (J q̈_d − a*)``, ``a* = −Kd J q̇``, the least
+   change in the metric ``W``: the mass matrix with the root's entries weighted up
+   (``root_weight``), so the limbs, not the body, give way to the floor. A body held at a single point also keeps its
    desired angular acceleration (``hold_orientation``; rows of its angular Jacobian,
    ``a* = J_ω q̈_d``): the least-energy correction would otherwise spin the light foot
    about its toe instead of moving the heavy body (a stance foot rolled 40–100° on the
@@ -162,6 +163,13 @@ class PhysicsConfig:
             at well under 1 m/s.
         hold_orientation: a body held at one contact point keeps its desired angular
             acceleration (see the module docstring).
+        root_weight: the metric of that contact-consistency correction is the mass matrix
+            with the root's 6 diagonal entries raised by this factor (times themselves), so
+            the correction goes to the limbs (the stance leg bends or extends at the floor)
+            rather than to the body; 0: the plain kinetic-energy metric, under which a single
+            held toe point took the root's vertical correction away in single support and the
+            body sank up to 4 cm behind the reference (the Bandai walk: 11.2 mm tracking and
+            28 airborne frames; 3.7 mm and 5 with 10).
         fall_height_m: the root further than this from the reference height = a fall.
         max_root_angle_deg: the root orientation further than this from the
             reference = lost.
@@ -186,6 +194,7 @@ class PhysicsConfig:
     plant_feet: bool = True
     glide_speed: float = 1.0
     hold_orientation: bool = True
+    root_weight: float = 10.0
     fall_height_m: float = 0.10
     max_root_angle_deg: float = 60.0
 
@@ -690,8 +699,15 @@ class PhysicsPlayback:
                     mujoco.mj_jacBody(m, d, self._jp, self._jr, b)
                     J = np.vstack([J, self._jr])
                     rhs = np.concatenate([rhs, self._jr @ qacc])
-            MiJ = np.zeros_like(J)
-            mujoco.mj_solveM(m, d, MiJ, J)                       # rows of M⁻¹ Jᵀ
+            if cfg.root_weight > 0:
+                W = self._M
+                mujoco.mj_fullM(m, d, W)
+                W = W.copy()
+                W[np.arange(6), np.arange(6)] += cfg.root_weight * np.diag(W)[:6]
+                MiJ = np.linalg.solve(W, J.T).T
+            else:
+                MiJ = np.zeros_like(J)
+                mujoco.mj_solveM(m, d, MiJ, J)                       # rows of M⁻¹ Jᵀ
             G = J @ MiJ.T
             G[np.diag_indices_from(G)] += 1e-6 * (np.trace(G) / len(G) + 1e-9)
             qacc = qacc - MiJ.T @ np.linalg.solve(G, J @ qacc - rhs)
@@ -892,21 +908,22 @@ def heel_strike_ratios(kinematic: np.ndarray, physics: np.ndarray, log: "Physics
     return np.array([heel_strike_ratio(kinematic[:, s], physics[:, s], wins[f]) for s, f in enumerate(feet)])
 
 
-def accelerometer_traces(motion: Motion, sensors, shape=None) -> tuple[np.ndarray, np.ndarray, "PhysicsPlayback"]:
+def accelerometer_traces(motion: Motion, sensors, shape=None, cfg: PhysicsConfig | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, "PhysicsPlayback"]:
     """Play ``motion`` kinematically (:func:`sim.playback.iter_playback`) and through physics,
     each on its own default humanoid of ``shape`` (:class:`~sim.humanoid.BodyShape`, default
     the default shape): ``(kinematic (T, S), physics (T, S), playback)`` — the clean
     accelerometer magnitudes (m/s², specific force) of ``sensors`` (S names of
     :data:`sim.tc.TC_SENSORS`) per frame, and the finished :class:`PhysicsPlayback` (its
-    ``log`` has the contacts and the summary). A motion that cannot be tracked raises
-    :class:`PhysicsTrackingError`."""
+    ``log`` has the contacts and the summary; ``cfg`` its :class:`PhysicsConfig`). A motion
+    that cannot be tracked raises :class:`PhysicsTrackingError`."""
     from .humanoid import compile_humanoid
     from .playback import iter_playback
 
     h = compile_humanoid(shape)
     kin = np.array([[np.linalg.norm(h.sensor(d, s, "acc")) for s in sensors] for _, d in iter_playback(h, motion)])
     hp = compile_humanoid(shape)
-    pb = PhysicsPlayback(hp, motion)
+    pb = PhysicsPlayback(hp, motion, cfg)
     phys = np.array([[np.linalg.norm(hp.sensor(d, s, "acc")) for s in sensors] for _, d in pb])
     return kin.reshape(-1, len(sensors)), phys.reshape(-1, len(sensors)), pb
 
