@@ -16,11 +16,12 @@ heel-strike peak ratios physics / kinematic of the foot and shank accelerometers
 reference's landings (:func:`sim.physics.heel_strike_ratios`, mean of the two sides), the number
 of landings, the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes) and
 the frames with neither simulated foot on the floor (``airborne_frames``).
-``--table --root-weight W`` plays with ``PhysicsConfig(root_weight=W)`` (0: the plain kinetic-energy
-contact correction). ``--table --landings`` also lists every landing: its frame and foot, how deep the reference's foot
-goes below the floor in the 10 frames from it and how fast it comes down (m/s, the lowest point's
-descent over the frames either side), and the foot and shank peak ratios; and in how many of the
-airborne frames the reference has a foot within 5 mm of the floor.
+``--table --root-weight W`` plays with ``PhysicsConfig(root_weight=W)`` (0: the plain
+kinetic-energy contact correction). ``--table --landings`` also lists every landing: its frame and
+foot, how deep the reference's foot goes below the floor in the 10 frames from it and how fast it
+comes down (m/s, the lowest point's descent over the frames either side), and the foot and shank
+peak ratios; and in how many of the airborne frames the reference has a foot within 5 mm of the
+floor, and the residual force the controller asks for in them.
 """
 from __future__ import annotations
 

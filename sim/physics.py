@@ -17,8 +17,8 @@ contact-consistent computed-torque controller, every physics substep:
    point must not accelerate into the floor or along it, only have its velocity damped:
    ``q̈_c = q̈_d − W⁻¹Jᵀ (J W⁻¹ Jᵀ + δ)⁻¹ (J q̈_d − a*)``, ``a* = −Kd J q̇``, the least
    change in the metric ``W``: the mass matrix with the root's entries weighted up
-   (``root_weight``), so the limbs, not the body, give way to the floor. A body held at a single point also keeps its
-   desired angular acceleration (``hold_orientation``; rows of its angular Jacobian,
+   (``root_weight``), so the limbs, not the body, give way to the floor. A body held at a
+   single point also keeps its desired angular acceleration (``hold_orientation``; rows of its angular Jacobian,
    ``a* = J_ω q̈_d``): the least-energy correction would otherwise spin the light foot
    about its toe instead of moving the heavy body (a stance foot rolled 40–100° on the
    Bandai walk and the body fell). A reference whose stance foot slides or sinks is then
@@ -54,7 +54,7 @@ are read at the frame time. A consequence worth knowing: at 60 Hz a frame's read
 is the velocity change over 1/60 s, so a heel strike reads higher than kinematic
 playback's finite difference only where the reference does not stop the foot at the
 floor itself: it spreads the stop over several frames or drives the foot on into the
-floor (retargeted mocap: 1–5.5 cm deep at some landings). Where the reference stops the
+floor (a retargeted clip before its stance feet are planted: up to 5.5 cm deep). Where the reference stops the
 heel within a frame or two, and its terminal swing decelerates the foot harder just
 before (the procedural walk, most mocap landings), the two peaks are alike
 (``scripts/landing_kinematics.py`` measures a reference's landings). Landings are the
@@ -247,11 +247,11 @@ class PhysicsLog:
         ``tracking_error_max_mm`` (worst frame), ``fell``, ``foot_skate_mm``,
         ``ground_penetration_max_mm``, ``residual_force_mean_n``, ``residual_force_max_n``,
         ``residual_torque_mean_nm``, ``reference_shift_mm``, ``heel_lift_frames``,
-        ``heel_lift_max_deg``, ``plant_root_max_mm``, ``plant_foot_max_mm``, ``landings`` (the reference's, :func:`reference_landings`, both
-        feet), ``extra_touchdowns`` (simulated foot touchdowns, :func:`touchdowns`, outside every
-        landing's window, :func:`landing_windows`: a foot bouncing, or brushing the floor while the
-        reference's stays above it), ``airborne_frames`` (neither simulated foot touches the floor),
-        ``frames``.
+        ``heel_lift_max_deg``, ``plant_root_max_mm``, ``plant_foot_max_mm``, ``landings`` (the
+        reference's, :func:`reference_landings`, both feet), ``extra_touchdowns`` (simulated foot
+        touchdowns, :func:`touchdowns`, outside every landing's window, :func:`landing_windows`: a
+        foot bouncing, or brushing the floor while the reference's stays above it),
+        ``airborne_frames`` (neither simulated foot touches the floor), ``frames``.
 
         ``foot_skate_mm`` is :func:`sim.playback.foot_skate` with a heel/toe point in contact
         when its foot touches the floor in the simulation and the point is within
@@ -372,7 +372,8 @@ def plant_stance_feet(humanoid: Humanoid, qpos: np.ndarray, fps: float, stance_h
     where the source's legs and floor differ from the humanoid's (CMU 131_01 on the default
     humanoid: a stance foot 25 mm up in single support, another 55 mm down after a landing;
     the recording's floor also drifts). Played through physics, a hovering stance leaves the
-    body in free fall (both feet off the floor: 10 % of that clip's frames) and it lands hard;
+    body in free fall (both feet off the floor: 10 % of that clip's frames, unplanted) and it
+    lands hard;
     a sinking foot is stopped by the floor at the speed the reference drove it down. Here a
     foot is in stance where its lowest point is below ``stance_height`` (m) and moves slower
     than ``stance_speed`` (m/s). Per frame with a stance foot, the root
@@ -571,6 +572,7 @@ class PhysicsPlayback:
         self._ref = mujoco.MjData(m)
         self._jp, self._jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         self._M = np.zeros((m.nv, m.nv))
+        self._W = np.zeros((m.nv, m.nv))
         self._foot_geoms = [{g for g in humanoid.body_geom_ids if int(m.geom_bodyid[g]) == humanoid.body_ids[f]}
                             for f in ("LeftFoot", "RightFoot")]
         self._foot_geom_list = [sorted(g) for g in self._foot_geoms]
@@ -700,11 +702,10 @@ class PhysicsPlayback:
                     J = np.vstack([J, self._jr])
                     rhs = np.concatenate([rhs, self._jr @ qacc])
             if cfg.root_weight > 0:
-                W = self._M
+                W = self._W
                 mujoco.mj_fullM(m, d, W)
-                W = W.copy()
-                W[np.arange(6), np.arange(6)] += cfg.root_weight * np.diag(W)[:6]
-                MiJ = np.linalg.solve(W, J.T).T
+                W[np.arange(6), np.arange(6)] *= 1.0 + cfg.root_weight          # the root weighted up
+                MiJ = np.linalg.solve(W, J.T).T                             # rows of W⁻¹ Jᵀ
             else:
                 MiJ = np.zeros_like(J)
                 mujoco.mj_solveM(m, d, MiJ, J)                       # rows of M⁻¹ Jᵀ

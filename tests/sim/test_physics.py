@@ -283,8 +283,9 @@ def test_generate_physics_writes_the_simulated_body(tmp_path):
     pos, _ = bvh.fk()
     pos = pos[:, [bvh.skeleton.index(j) for j in TC_JOINTS]]
     np.testing.assert_allclose(pos, gt, atol=2e-4)                         # m (file rounding)
-    assert rec["playback"]["summary"]["tracking_error_max_mm"] > 0.1       # and it is not the reference (mm;
-    # kinematic playback reproduces it to 1e-9: measured 0.41 over these 3.3 s, mostly standing)
+    # and it is not the reference (kinematic playback reproduces that to 1e-9 mm; measured 0.41 mm at
+    # the worst frame of these 3.3 s, mostly standing)
+    assert rec["playback"]["summary"]["tracking_error_max_mm"] > 0.1
 
 
 def _issue_figures(rep, kin, phys, pb):
