@@ -69,7 +69,8 @@ REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 def table(landings: bool = False, root_weight: float | None = None) -> None:
     from sim.humanoid import compile_humanoid
     from sim.motions import library
-    from sim.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces, heel_strike_ratios
+    from sim.physics import (PhysicsConfig, PhysicsTrackingError, accelerometer_traces, heel_strike_ratios,
+                             landing_windows, reference_landings)
 
     skel = compile_humanoid().skeleton
     walks = {n: m.slice(150, 510) for n, m in library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()}
@@ -107,9 +108,13 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
                   "the reference has a foot within 5 mm of the floor"
                   + (f"; residual force asked for in them {req.min():.0f}-{req.max():.0f} N" if air.any() else "")
                   + " |")
-            for f, wins in enumerate(pb.log.landing_windows()):
-                for a, b in wins:
-                    i = a + 3                                          # the reference's touch-down
+            c = np.array(pb.log.foot_contact, bool)
+            for f in (0, 1):
+                for i in reference_landings(low[:, f]):                # the reference's touch-down frames
+                    w = landing_windows([i], c[:, f])
+                    if not w:                                          # its window leaves the clip
+                        continue
+                    a, b = w[0]
                     depth = 1000 * max(-low[i:i + 10, f].min(), 0.0)
                     speed = (low[i - 1, f] - low[i + 1, f]) * mo.fps / 2
                     rf, rs = (phys[a:b, 2 * f + k].max() / kin[a:b, 2 * f + k].max() for k in (0, 1))

@@ -2,7 +2,8 @@
 
 For each walk (the procedural library's walking1-3, seed 0, 6 s from 2.5 s, and the real walks in
 ``../shared/data/bvh`` if present, as in ``benchmarks/bench_physics.py --table``) the reference is
-re-grounded as the physics playback does (:func:`sim.physics.reference_floor_shift`) and each
+re-grounded as the physics playback does (:func:`sim.physics.reference_floor_shift`; its stance
+feet are not planted, :func:`sim.physics.plant_stance_feet`: this is the reference as given) and each
 landing is found in it: the lowest point of a foot's geoms comes within 5 mm of the floor after
 at least 6 frames above (:func:`sim.physics.touchdowns`). Per landing, at 60 Hz finite differences:
 

@@ -101,6 +101,7 @@ from typing import Iterator
 
 import mujoco
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import nnls
 
 from . import conventions as cv
@@ -386,26 +387,21 @@ def plant_stance_feet(humanoid: Humanoid, qpos: np.ndarray, fps: float, stance_h
     σ, s) and capped at ``max_shift`` (m). A foot in the air is carried by the root shift
     only.
     """
-    from scipy.ndimage import gaussian_filter1d
-
     m = humanoid.model
     d = mujoco.MjData(m)
     T = len(qpos)
-    feet = ("LeftFoot", "RightFoot")
     root_shift, foot_shift = np.zeros(T), np.zeros((T, 2))
     if T < 3:
         return root_shift, foot_shift
-    V = [_body_mesh_vertices(humanoid, n) for n in feet]
-    fb = [humanoid.body_ids[n] for n in feet]
-    z = np.empty((T, 2))
-    xy = np.empty((T, 2, 2))
+    fb = [humanoid.body_ids[n] for n in ("LeftFoot", "RightFoot")]
+    geoms = [[g for g in humanoid.body_geom_ids if int(m.geom_bodyid[g]) == b] for b in fb]
+    z = np.empty((T, 2))                                 # each foot's lowest point, m
+    xy = np.empty((T, 2, 2))                             # and its body origin, horizontally
     for i in range(T):
         d.qpos[:] = qpos[i]
         mujoco.mj_kinematics(m, d)
-        for f in (0, 1):
-            R = d.xmat[fb[f]].reshape(3, 3)
-            z[i, f] = (d.xpos[fb[f]] + V[f] @ R.T)[:, 2].min() if len(V[f]) else d.xpos[fb[f], 2]
-            xy[i, f] = d.xpos[fb[f], :2]
+        z[i] = [geom_lowest_z(m, d, g).min() for g in geoms]
+        xy[i] = d.xpos[fb, :2]
     speed = np.linalg.norm(np.gradient(xy, 1.0 / fps, axis=0), axis=-1)           # (T, 2)
     speed = np.hypot(speed, np.gradient(z, 1.0 / fps, axis=0))                      # and vertically
     stance = (z < stance_height) & (speed < stance_speed)
