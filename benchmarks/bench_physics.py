@@ -20,8 +20,11 @@ the frames with neither simulated foot on the floor (``airborne_frames``).
 kinetic-energy contact correction). ``--table --landings`` also lists every landing: its frame and
 foot, how deep the reference's foot goes below the floor in the 10 frames from it and how fast it
 comes down (m/s, the lowest point's descent over the frames either side), and the foot and shank
-peak ratios; and in how many of the airborne frames the reference has a foot within 5 mm of the
-floor, and the residual force the controller asks for in them.
+peak ratios; in how many of the airborne frames the reference has a foot within 5 mm of the
+floor, and the residual force the controller asks for in them; the shank accelerometers'
+median, 99th percentile and largest reading in both playbacks (``scripts/gait_imu_real_vs_sim.py``
+compares them with a real Xsens tibia sensor); and the peaks outside every landing window
+(:func:`outside_landings`: physics spikes, most of them at toe-offs on the mocap walks).
 """
 from __future__ import annotations
 
@@ -101,6 +104,8 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
               f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {ratio[0]:.2f} / {ratio[1]:.2f} | "
               f"{r['landings']} | {r['extra_touchdowns']} | {r['airborne_frames']} | {r['heel_lift_frames']} |")
         if landings:
+            print(f"|   shank |acc| (m/s², both sides): kinematic {_spread(kin[:, [1, 3]])}; "
+                  f"physics {_spread(phys[:, [1, 3]])} |")
             low = np.array(pb.log.reference_foot_low_m)
             air = ~np.array(pb.log.foot_contact, bool).any(axis=1)
             req = np.array(pb.log.requested_force_n)[air]
@@ -109,6 +114,7 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
                   + (f"; residual force asked for in them {req.min():.0f}-{req.max():.0f} N" if air.any() else "")
                   + " |")
             c = np.array(pb.log.foot_contact, bool)
+            print(outside_landings(kin, phys, pb.log))
             for f in (0, 1):
                 for i in reference_landings(low[:, f]):                # the reference's touch-down frames
                     w = landing_windows([i], c[:, f])
@@ -120,6 +126,37 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
                     rf, rs = (phys[a:b, 2 * f + k].max() / kin[a:b, 2 * f + k].max() for k in (0, 1))
                     print(f"|   {'LR'[f]} landing, frame {i} | reference foot {depth:.1f} mm into the floor, "
                           f"coming down at {speed:.2f} m/s | foot {rf:.2f} / shank {rs:.2f} |")
+
+
+def _spread(x: np.ndarray) -> str:
+    return f"median {np.median(x):.1f}, 99th percentile {np.percentile(x, 99):.1f}, largest {x.max():.1f}"
+
+
+def outside_landings(kin: np.ndarray, phys: np.ndarray, log) -> str:
+    """One table row on the peaks outside every landing window (``kin, phys (T, 4)``: the
+    accelerometer magnitudes of L foot, L shank, R foot, R shank): the largest reading of each
+    playback at the foot and the shank (both sides), and the frames where physics reads more than
+    twice kinematic playback's largest reading anywhere in the clip, of them how many within
+    2 frames of the simulated foot leaving the floor (a toe-off)."""
+    c = np.array(log.foot_contact, bool)
+    wins = log.landing_windows()
+    T = len(c)
+    peaks, spikes, toe_off = [[0.0, 0.0], [0.0, 0.0]], 0, 0
+    for f in (0, 1):
+        free = np.ones(T, bool)
+        for a, b in wins[f]:
+            free[a:b] = False
+        offs = np.flatnonzero(c[:-1, f] & ~c[1:, f]) + 1              # frames the foot leaves the floor
+        for k in (0, 1):
+            s = 2 * f + k
+            peaks[0][k] = max(peaks[0][k], float(kin[free, s].max(initial=0.0)))
+            peaks[1][k] = max(peaks[1][k], float(phys[free, s].max(initial=0.0)))
+            big = np.flatnonzero(free & (phys[:, s] > 2.0 * kin[:, s].max()))
+            spikes += len(big)
+            toe_off += sum(int(np.any(np.abs(offs - i) <= 2)) for i in big)
+    return (f"|   outside the landing windows: largest reading foot / shank {peaks[1][0]:.0f} / {peaks[1][1]:.0f} "
+            f"m/s² physics, {peaks[0][0]:.0f} / {peaks[0][1]:.0f} kinematic; {spikes} sensor frames where physics "
+            f"reads over twice the kinematic clip maximum, {toe_off} of them within 2 frames of a toe-off |")
 
 
 def main(argv=None) -> int:

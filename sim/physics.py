@@ -169,8 +169,8 @@ class PhysicsConfig:
             the correction goes to the limbs (the stance leg bends or extends at the floor)
             rather than to the body; 0: the plain kinetic-energy metric, under which a single
             held toe point took the root's vertical correction away in single support and the
-            body sank up to 4 cm behind the reference (the Bandai walk: 11.2 mm tracking and
-            28 airborne frames; 3.7 mm and 5 with 10).
+            body sank up to 4 cm behind the reference (the Bandai walk, as resampled by slerp
+            then: 11.2 mm tracking and 28 airborne frames; 3.7 mm and 5 with 10).
         fall_height_m: the root further than this from the reference height = a fall.
         max_root_angle_deg: the root orientation further than this from the
             reference = lost.

@@ -350,7 +350,7 @@ def _real_walk(name, shape=None):
 def test_real_walking_bvh_physics(name):
     """The real walking clips on the default humanoid: the issue's figures, and at the reference's
     landings physics reads at least kinematic playback's peaks, more on average (measured: CMU
-    1.45 foot / 1.39 shank, Bandai 1.36 / 1.38; per landing 0.6-5.0)."""
+    1.45 foot / 1.39 shank, Bandai 2.11 / 1.73; per landing 0.8-4.6)."""
     kin, phys, rep, pb = _real_walk(name)
     _issue_figures(rep, kin, phys, pb)
     foot, shank = _ratios(kin, phys, pb)
@@ -364,7 +364,7 @@ def test_real_walking_bvh_physics(name):
 @pytest.mark.parametrize("name", REAL_WALKS)
 def test_real_walking_bvh_physics_other_shapes(name, shape):
     """The same clips retargeted onto each subject shape: the issue's figures, and physics reads at
-    least kinematic playback's landing peaks (measured 1.00-1.61 foot, 1.19-1.56 shank)."""
+    least kinematic playback's landing peaks (measured 1.21-1.88 foot, 1.27-1.89 shank)."""
     from sim.humanoid import SUBJECT_SHAPES
 
     kin, phys, rep, pb = _real_walk(name, SUBJECT_SHAPES[shape])

@@ -282,9 +282,35 @@ def test_resample_exact_on_analytic_motion(fps):
     t60 = np.arange(r.num_frames) / 60.0
     assert r.fps == 60.0 and t60[-1] <= ts[-1] + 1e-9 and ts[-1] - t60[-1] < 1 / 60
     want = cv.axis_angle_to_quat(np.broadcast_to(axis, (len(t60), 3)), w * t60)
-    assert cv.quat_angle(r.local_quat[:, tgt.index("LeftForeArm")], want).max() < 1e-9
+    # the quaternion spline is exact at the source frames; between them, for this rotation of
+    # 2.3 rad/s, within the cubic's interpolation error of sin / cos of the half angle (9e-9 rad at 24 fps)
+    assert cv.quat_angle(r.local_quat[:, tgt.index("LeftForeArm")], want).max() < 1e-7
     np.testing.assert_allclose(r.root_pos, np.stack([0.5 * t60 ** 3 - t60, 2 * t60 ** 2, 1 + 0.1 * t60], -1),
                                atol=1e-9)
+
+
+def test_resample_keeps_angular_acceleration_smooth():
+    """A 30 fps joint swinging sinusoidally about a fixed axis, resampled to 60 fps: the 60 Hz
+    angular acceleration (second differences, what a simulated gyro / accelerometer sees) follows
+    the analytic one within 2 % of its peak. Slerp between source frames would put all of each
+    frame's velocity change in every other 60 Hz frame (about twice the peak there, 0 between)."""
+    tgt = default_skeleton(1.75)
+    fps, A, f = 30.0, 0.8, 1.5                       # rad, Hz
+    ts = np.arange(int(2.0 * fps) + 1) / fps
+    axis = np.array([0.0, 1.0, 0.0])
+    lq = np.tile([1.0, 0, 0, 0], (len(ts), tgt.num_joints, 1))
+    j = tgt.index("LeftLeg")
+    lq[:, j] = cv.axis_angle_to_quat(np.broadcast_to(axis, (len(ts), 3)), A * np.sin(2 * np.pi * f * ts))
+    r = resample(Motion(tgt, np.zeros((len(ts), 3)), lq, fps), 60.0)
+    q = r.local_quat[:, j]
+    theta = 2 * np.arctan2(q[:, 1:] @ axis, q[:, 0])
+    t60 = np.arange(len(q)) / 60.0
+    np.testing.assert_allclose(theta, A * np.sin(2 * np.pi * f * t60), atol=5e-4)      # 1e-4 inside
+    alpha = (theta[2:] - 2 * theta[1:-1] + theta[:-2]) * 60.0 ** 2
+    want = -A * (2 * np.pi * f) ** 2 * np.sin(2 * np.pi * f * t60[1:-1])
+    peak = A * (2 * np.pi * f) ** 2
+    inner = slice(6, -6)                             # the spline's end conditions
+    assert np.abs(alpha - want)[inner].max() < 0.02 * peak
 
 
 def test_ground_one_shift_keeps_jumps():
