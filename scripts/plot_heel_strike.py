@@ -12,7 +12,7 @@ mean peak in those windows, physics over kinematic.
 
 Usage: ``python scripts/plot_heel_strike.py [--motion procedural|FILE.bvh ...] [--start 2.5]
 [--seconds 3.0] [--out docs/heel_strike.png]`` (default: the procedural walk and, if present, the
-CMU walk ``../shared/data/bvh/cmu_131_01_start_walk_stop.bvh`` from 2.5 s).
+CMU and Bandai walks of ``../shared/data/bvh``, from 2.5 s).
 """
 from __future__ import annotations
 
@@ -31,7 +31,8 @@ import sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 from sim.errors import atomic_path  # noqa: E402
 
 SENSORS = ("L_Foot", "L_LowLeg")
-CMU_WALK = ROOT.parent / "shared" / "data" / "bvh" / "cmu_131_01_start_walk_stop.bvh"
+REAL_WALKS = [ROOT.parent / "shared" / "data" / "bvh" / n
+              for n in ("cmu_131_01_start_walk_stop.bvh", "bandai_walk_normal_001.bvh")]
 
 
 def traces(motion_path: str, start: float, seconds: float):
@@ -52,17 +53,20 @@ def traces(motion_path: str, start: float, seconds: float):
 
         motion = walking(h.skeleton, np.random.default_rng(0), seconds=start + seconds + 3.0, stops=False)
     a = int(round(start * motion.fps))
-    motion = motion.slice(a, min(motion.num_frames, a + int(round(seconds * motion.fps)) + 1))
-    kin, phys, pb = accelerometer_traces(motion, SENSORS)
-    contact = np.array(pb.log.foot_contact, bool)[:, 0]
-    t = start + np.arange(len(kin)) / motion.fps
-    return t, kin, phys, contact, pb.log.landing_windows()[0], motion.name
+    b = min(motion.num_frames, a + int(round(seconds * motion.fps)) + 1)
+    # played from the motion's first frame (a physics playback started mid-stride has a start-up
+    # transient), shown from ``start``
+    kin, phys, pb = accelerometer_traces(motion.slice(0, b), SENSORS)
+    contact = np.array(pb.log.foot_contact, bool)[a:b, 0]
+    t = start + np.arange(b - a) / motion.fps
+    wins = [(w0 - a, w1 - a) for w0, w1 in pb.log.landing_windows()[0] if w0 >= a]
+    return t, kin[a:b], phys[a:b], contact, wins, motion.name
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--motion", nargs="+", default=None,
-                    help="'procedural' and/or walking BVH files (default: procedural and the CMU walk)")
+                    help="'procedural' and/or walking BVH files (default: procedural and the CMU and Bandai walks)")
     ap.add_argument("--start", type=float, default=2.5, help="first second plotted (default 2.5: past the T-pose)")
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "heel_strike.png"))
@@ -74,7 +78,7 @@ def main(argv=None) -> int:
 
     from sim.physics import heel_strike_ratio
 
-    motions = a.motion or (["procedural"] + ([str(CMU_WALK)] if CMU_WALK.is_file() else []))
+    motions = a.motion or (["procedural"] + [str(p) for p in REAL_WALKS if p.is_file()])
     fig, axes = plt.subplots(len(SENSORS), len(motions), figsize=(7.5 * len(motions), 5.5), squeeze=False,
                              sharex="col")
     for c, path in enumerate(motions):
