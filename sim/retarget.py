@@ -79,7 +79,7 @@ rotations. Source joints without a target are dropped and listed in the report.
 Root translation: the source root's world trajectory scaled by the leg-length
 ratio (thigh + shank, target over source), so the stride matches the target.
 
-Then :func:`resample` (cubic splines, the rotations' renormalised) to 60 fps, :func:`ground`
+Then :func:`resample` (cubic splines, of the quaternions renormalised) to 60 fps, :func:`ground`
 (one vertical shift per sequence, from the humanoid's sole corners, :func:`contact_points`)
 and :func:`lift_toes` (the front of a foot longer than the source's ankle-to-ball turned up
 out of the floor, no lower than the source's toes, :func:`toe_clearance`: lifted only to the
@@ -725,9 +725,9 @@ def resample(motion: Motion, fps: float = 60.0) -> Motion:
     used with fewer than 4 frames, keeps the angular velocity constant between source
     frames and jumps it at each: a 30 fps clip played at 60 fps then had all of each
     angular-velocity change in every other frame, and its shank accelerometers' 99th
-    percentile was 1.6 times the spline's: 44.9 against 28.8 m/s² on the Bandai walk.) Output frame ``i`` is at
-    time ``i / fps`` from the first source frame; the last output frame is the last
-    one not after the source's end.
+    percentile was 1.6 times the spline's, 44.9 against 28.8 m/s² on the Bandai walk.)
+    Output frame ``i`` is at time ``i / fps`` from the first source frame; the last
+    output frame is the last one not after the source's end.
     """
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps}")
@@ -736,9 +736,6 @@ def resample(motion: Motion, fps: float = 60.0) -> Motion:
         return replace(motion, fps=float(fps))
     n = int(np.floor(motion.duration * fps + 1e-6)) + 1
     t = np.arange(n) / fps
-    x = t * motion.fps
-    i0 = np.clip(np.floor(x + 1e-9).astype(int), 0, T - 2)
-    w = np.clip(x - i0, 0.0, 1.0)
     q = cv.quat_fix_sign(motion.local_quat, axis=0)
     ts = np.arange(T) / motion.fps
     if T >= 4:
@@ -748,6 +745,9 @@ def resample(motion: Motion, fps: float = 60.0) -> Motion:
         root = CubicSpline(ts, motion.root_pos, axis=0)(tc)
         lq = cv.quat_normalize(CubicSpline(ts, q, axis=0)(tc))
     else:
+        x = t * motion.fps
+        i0 = np.clip(np.floor(x + 1e-9).astype(int), 0, T - 2)
+        w = np.clip(x - i0, 0.0, 1.0)
         root = np.stack([np.interp(t, ts, motion.root_pos[:, k]) for k in range(3)], -1)
         lq = cv.quat_slerp(q[i0], q[i0 + 1], np.broadcast_to(w[:, None], (n, q.shape[1])))
     meta = dict(motion.meta)
