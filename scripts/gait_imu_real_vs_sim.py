@@ -11,9 +11,8 @@ the noise model. Printed per recording: the median, 90th and 99th percentile and
 ``|acc|`` (m/s², specific force, so 9.8 at rest).
 
 What it can and cannot say: one real subject at an unknown walking speed, against other motions
-and other bodies, so only gross differences mean anything. A strap-down Xsens output at 100 Hz reads
-a short impact at least as high as the same sensor at 60 Hz (Δv over a shorter interval), so the
-rate difference does not lower the real side's tails.
+and other bodies, so only gross differences mean anything. A strap-down Xsens output at 100 Hz
+averages over 10 ms instead of 16.7, which if anything raises the real side's short peaks.
 
 Usage: ``python scripts/gait_imu_real_vs_sim.py [--motion procedural|FILE.bvh ...]``.
 """
