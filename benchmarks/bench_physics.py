@@ -107,13 +107,13 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
             print(f"|   shank |acc| (m/s², both sides): kinematic {_spread(kin[:, [1, 3]])}; "
                   f"physics {_spread(phys[:, [1, 3]])} |")
             low = np.array(pb.log.reference_foot_low_m)
-            air = ~np.array(pb.log.foot_contact, bool).any(axis=1)
+            c = np.array(pb.log.foot_contact, bool)
+            air = ~c.any(axis=1)
             req = np.array(pb.log.requested_force_n)[air]
             print(f"|   airborne frames: {air.sum()}, in {np.count_nonzero(low[air].min(axis=1) < 0.005)} of them "
                   "the reference has a foot within 5 mm of the floor"
                   + (f"; residual force asked for in them {req.min():.0f}-{req.max():.0f} N" if air.any() else "")
                   + " |")
-            c = np.array(pb.log.foot_contact, bool)
             print(outside_landings(kin, phys, pb.log))
             for f in (0, 1):
                 for i in reference_landings(low[:, f]):                # the reference's touch-down frames

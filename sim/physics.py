@@ -18,10 +18,10 @@ contact-consistent computed-torque controller, every physics substep:
    ``q̈_c = q̈_d − W⁻¹Jᵀ (J W⁻¹ Jᵀ + δ)⁻¹ (J q̈_d − a*)``, ``a* = −Kd J q̇``, the least
    change in the metric ``W``: the mass matrix with the root's entries weighted up
    (``root_weight``), so the limbs, not the body, give way to the floor. A body held at a
-   single point also keeps its desired angular acceleration (``hold_orientation``; rows of its angular Jacobian,
-   ``a* = J_ω q̈_d``): the least-energy correction would otherwise spin the light foot
-   about its toe instead of moving the heavy body (a stance foot rolled 40–100° on the
-   Bandai walk and the body fell). A reference whose stance foot slides or sinks is then
+   single point also keeps its desired angular acceleration (``hold_orientation``; rows
+   of its angular Jacobian, ``a* = J_ω q̈_d``): the least-change correction would
+   otherwise spin the light foot about its toe instead of moving the heavy body (a
+   stance foot rolled 40–100° on the Bandai walk and the body fell). A reference whose stance foot slides or sinks is then
    followed everywhere but at the foot: friction keeps a planted foot planted.
 4. Generalised force ``b = M q̈_c + c(q, q̇) − passive``, and contact forces planned at
    the held contacts and the sole vertices below ``support_gap`` (default 0: in the
@@ -54,8 +54,8 @@ are read at the frame time. A consequence worth knowing: at 60 Hz a frame's read
 is the velocity change over 1/60 s, so a heel strike reads higher than kinematic
 playback's finite difference only where the reference does not stop the foot at the
 floor itself: it spreads the stop over several frames or drives the foot on into the
-floor (a retargeted clip before its stance feet are planted: up to 5.5 cm deep). Where the reference stops the
-heel within a frame or two, and its terminal swing decelerates the foot harder just
+floor (a retargeted clip before its stance feet are planted: up to 5.5 cm deep). Where
+the reference stops the heel within a frame or two, and its terminal swing decelerates the foot harder just
 before (the procedural walk, most mocap landings), the two peaks are alike
 (``scripts/landing_kinematics.py`` measures a reference's landings). Landings are the
 reference's (:func:`reference_landings`, one per step), not the simulated foot's contact
@@ -218,7 +218,8 @@ class PhysicsLog:
         foot_points: ``(4, 3)`` heel/toe sole points per frame (:func:`sim.playback.foot_points`), m.
         foot_contact: ``(2,)`` bool per frame: the left, right foot touches the floor.
         reference_foot_low_m: ``(2,)`` per frame: the lowest point of the left, right foot in
-            the (re-grounded) reference pose, m above the floor (:func:`reference_landings`).
+            the pose of the reference tracked (re-grounded, feet planted, heels cleared), m
+            above the floor (:func:`reference_landings`).
         qpos: ``(nq,)`` simulated MuJoCo ``qpos`` per frame (:meth:`PhysicsPlayback.simulated_motion`).
         reference_shift_m: the constant vertical shift applied to the reference, m.
         heel_lift_frames, heel_lift_max_deg: frames of the reference whose feet
