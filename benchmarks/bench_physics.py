@@ -25,6 +25,10 @@ floor, and the residual force the controller asks for in them; the shank acceler
 median, 99th percentile and largest reading in both playbacks (``scripts/gait_imu_real_vs_sim.py``
 compares them with a real Xsens tibia sensor); and the peaks outside every landing window
 (:func:`outside_landings`: physics spikes, most of them at toe-offs on the mocap walks).
+``--table --rates`` adds a table of the heel-strike ratios at output rates of 60-960 Hz
+(:func:`sim.physics.accelerometer_traces_at`: physics as the strap-down output of its substeps,
+kinematic playback as that of the C² spline through its frames); ``--substeps N`` plays with
+``PhysicsConfig(substeps=N)`` (32: half the timestep), to see which figures depend on it.
 """
 from __future__ import annotations
 
@@ -69,10 +73,15 @@ def _loop(frames_iter, renderer, hum):
 REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 
 
-def table(landings: bool = False, root_weight: float | None = None) -> None:
+RATES = (60.0, 120.0, 240.0, 480.0, 960.0)
+"""Output rates of ``--table --rates`` (Hz; each must divide the substep rate, 960 Hz by default)."""
+
+
+def table(landings: bool = False, root_weight: float | None = None, rates: bool = False,
+          substeps: int | None = None) -> None:
     from sim.humanoid import compile_humanoid
     from sim.motions import library
-    from sim.physics import (PhysicsConfig, PhysicsTrackingError, accelerometer_traces, heel_strike_ratios,
+    from sim.physics import (PhysicsConfig, PhysicsTrackingError, accelerometer_traces_at, heel_strike_ratios,
                              landing_windows, reference_landings)
 
     skel = compile_humanoid().skeleton
@@ -89,13 +98,18 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
           "residual_force_mean_n (% weight) | heel strike foot / shank | landings | extra touchdowns | "
           "airborne frames | heel lift frames |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    kw = {k: v for k, v in (("root_weight", root_weight), ("substeps", substeps)) if v is not None}
+    cfg = PhysicsConfig(**kw)
+    by_rate = []
     for name, mo in walks.items():
         try:
-            cfg = None if root_weight is None else PhysicsConfig(root_weight=root_weight)
-            kin, phys, pb = accelerometer_traces(mo, sensors, cfg=cfg)
+            traces, kin, phys, pb = accelerometer_traces_at(mo, sensors, RATES if rates else (), cfg=cfg)
         except PhysicsTrackingError as e:
             print(f"| {name} | {mo.num_frames} | NOT TRACKED: {e} |")
             continue
+        if rates:
+            hr = [traces[r].heel_strike_ratios(pb.log, (0, 0, 1, 1), mo.fps) for r in RATES]
+            by_rate.append((name, [(np.nanmean(h[[0, 2]]), np.nanmean(h[[1, 3]])) for h in hr]))
         r = pb.log.summary(mo.fps, pb.cfg.fall_height_m)
         hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))      # sensors: L foot, L shank, R ...
         ratio = [np.nanmean(hs[[0, 2]]), np.nanmean(hs[[1, 3]])]
@@ -126,6 +140,13 @@ def table(landings: bool = False, root_weight: float | None = None) -> None:
                     rf, rs = (phys[a:b, 2 * f + k].max() / kin[a:b, 2 * f + k].max() for k in (0, 1))
                     print(f"|   {'LR'[f]} landing, frame {i} | reference foot {depth:.1f} mm into the floor, "
                           f"coming down at {speed:.2f} m/s | foot {rf:.2f} / shank {rs:.2f} |")
+    if by_rate:
+        print(f"\nheel strike foot / shank at other output rates ({cfg.substeps or 'default'} substeps a frame; "
+              "physics: strap-down means of the substeps' readings, kinematic: the spline through the frames)\n")
+        print("| walk | " + " | ".join(f"{r:g} Hz" for r in RATES) + " |")
+        print("|---|" + "---:|" * len(RATES))
+        for name, rr in by_rate:
+            print(f"| {name} | " + " | ".join(f"{f:.2f} / {k:.2f}" for f, k in rr) + " |")
 
 
 def _spread(x: np.ndarray) -> str:
@@ -169,12 +190,16 @@ def main(argv=None) -> int:
     ap.add_argument("--landings", action="store_true", help="with --table: every landing's figures too")
     ap.add_argument("--root-weight", type=float, default=None,
                     help="with --table: PhysicsConfig.root_weight (default: the config's default)")
+    ap.add_argument("--rates", action="store_true",
+                    help="with --table: the heel-strike ratios at output rates from 60 to 960 Hz too")
+    ap.add_argument("--substeps", type=int, default=None,
+                    help="with --table: PhysicsConfig.substeps (default: 16 at 60 fps; 32 halves the timestep)")
     a = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
     if a.table:
-        table(a.landings, a.root_weight)
+        table(a.landings, a.root_weight, a.rates, a.substeps)
         return 0
     from sim.humanoid import compile_humanoid
     from sim.physics import PhysicsPlayback

@@ -11,8 +11,10 @@ left foot's landings (the reference's, one per step) marked by their windows
 mean peak in those windows, physics over kinematic.
 
 Usage: ``python scripts/plot_heel_strike.py [--motion procedural|FILE.bvh ...] [--start 2.5]
-[--seconds 3.0] [--out docs/heel_strike.png]`` (default: the procedural walk and, if present, the
-CMU and Bandai walks of ``../shared/data/bvh``, from 2.5 s).
+[--seconds 3.0] [--rate HZ] [--out docs/heel_strike.png]`` (default: the procedural walk and, if
+present, the CMU and Bandai walks of ``../shared/data/bvh``, from 2.5 s, at the frame rate; with
+``--rate 960`` the accelerometers as the physics substeps sample them, and kinematic playback
+at the same rate, :func:`sim.physics.accelerometer_traces_at`).
 """
 from __future__ import annotations
 
@@ -35,12 +37,14 @@ REAL_WALKS = [ROOT.parent / "shared" / "data" / "bvh" / n
               for n in ("cmu_131_01_start_walk_stop.bvh", "bandai_walk_normal_001.bvh")]
 
 
-def traces(motion_path: str, start: float, seconds: float):
-    """``(t (T,), kin (T, 2), phys (T, 2), contact (T,) bool, windows, name)``: |acc| of
+def traces(motion_path: str, start: float, seconds: float, rate: float | None = None):
+    """``(t (N,), kin (N, 2), phys (N, 2), contact (N,) bool, windows, name)``: |acc| of
     :data:`SENSORS` for ``motion_path`` (``'procedural'`` or a BVH file) from ``start`` s for
-    ``seconds`` s, and the left foot's landing windows (frame spans)."""
+    ``seconds`` s, per frame or at output ``rate`` (Hz, :func:`sim.physics.accelerometer_traces_at`),
+    the left foot's contact (physics, that of the frame nearest each sample) and landing windows
+    (spans of the samples)."""
     from sim.humanoid import compile_humanoid
-    from sim.physics import accelerometer_traces
+    from sim.physics import accelerometer_traces_at
 
     h = compile_humanoid()
     if motion_path != "procedural":
@@ -56,11 +60,19 @@ def traces(motion_path: str, start: float, seconds: float):
     b = min(motion.num_frames, a + int(round(seconds * motion.fps)) + 1)
     # played from the motion's first frame (a physics playback started mid-stride has a start-up
     # transient), shown from ``start``
-    kin, phys, pb = accelerometer_traces(motion.slice(0, b), SENSORS)
-    contact = np.array(pb.log.foot_contact, bool)[a:b, 0]
-    t = start + np.arange(b - a) / motion.fps
-    wins = [(w0 - a, w1 - a) for w0, w1 in pb.log.landing_windows()[0] if w0 >= a]
-    return t, kin[a:b], phys[a:b], contact, wins, motion.name
+    tr, kin, phys, pb = accelerometer_traces_at(motion.slice(0, b), SENSORS, () if rate is None else (rate,))
+    contact = np.array(pb.log.foot_contact, bool)[:, 0]
+    wins = [w for w in pb.log.landing_windows()[0] if w[0] >= a]
+    if rate is None:
+        t = np.arange(len(kin)) / motion.fps
+    else:
+        x = tr[float(rate)]
+        t, kin, phys = x.t, x.kinematic, x.physics
+        wins = x.windows(wins, motion.fps)
+        contact = contact[np.clip(np.round(t * motion.fps).astype(int), 0, len(contact) - 1)]
+    s0 = int(np.searchsorted(t, start - 1e-9))
+    wins = [(w0 - s0, w1 - s0) for w0, w1 in wins if w0 >= s0]
+    return t[s0:], kin[s0:], phys[s0:], contact[s0:], wins, motion.name
 
 
 def main(argv=None) -> int:
@@ -69,7 +81,11 @@ def main(argv=None) -> int:
                     help="'procedural' and/or walking BVH files (default: procedural and the CMU and Bandai walks)")
     ap.add_argument("--start", type=float, default=2.5, help="first second plotted (default 2.5: past the T-pose)")
     ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--out", default=str(ROOT / "docs" / "heel_strike.png"))
+    ap.add_argument("--rate", type=float, default=None,
+                    help="output rate in Hz dividing 960 (the physics substeps' rate), e.g. 960: the "
+                         "accelerometers as the simulation samples them (default: the frames, 60 Hz)")
+    ap.add_argument("--out", default=None,
+                    help="default docs/heel_strike.png (docs/heel_strike_<rate>hz.png with --rate)")
     a = ap.parse_args(argv)
     import matplotlib
 
@@ -82,7 +98,7 @@ def main(argv=None) -> int:
     fig, axes = plt.subplots(len(SENSORS), len(motions), figsize=(7.5 * len(motions), 5.5), squeeze=False,
                              sharex="col")
     for c, path in enumerate(motions):
-        t, kin, phys, contact, wins, name = traces(path, a.start, a.seconds)
+        t, kin, phys, contact, wins, name = traces(path, a.start, a.seconds, a.rate)
         for k, s in enumerate(SENSORS):
             ax = axes[k, c]
             r = heel_strike_ratio(kin[:, k], phys[:, k], wins)
@@ -100,11 +116,13 @@ def main(argv=None) -> int:
                   f"(max |acc| kinematic {kin[:, k].max():.1f}, physics {phys[:, k].max():.1f} m/s²)")
         axes[0, c].set_title(f"{name}")
         axes[-1, c].set_xlabel("time (s)")
-    fig.suptitle("Heel strikes: accelerometer magnitude at 60 Hz, kinematic vs physics playback")
+    rate = "60 Hz (the frames)" if a.rate is None else f"{a.rate:g} Hz (strap-down output of the physics substeps)"
+    fig.suptitle(f"Heel strikes: accelerometer magnitude at {rate}, kinematic vs physics playback")
     fig.tight_layout()
-    with atomic_path(a.out, suffix=".png") as tmp:
+    out = a.out or str(ROOT / "docs" / ("heel_strike.png" if a.rate is None else f"heel_strike_{a.rate:g}hz.png"))
+    with atomic_path(out, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
-    print(f"wrote {a.out}")
+    print(f"wrote {out}")
     return 0
 
 

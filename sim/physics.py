@@ -57,7 +57,16 @@ floor itself: it spreads the stop over several frames or drives the foot on into
 floor (a retargeted clip before its stance feet are planted: up to 5.5 cm deep). Where
 the reference stops the heel within a frame or two, and its terminal swing decelerates the foot harder just
 before (the procedural walk, most mocap landings), the two peaks are alike
-(``scripts/landing_kinematics.py`` measures a reference's landings). Landings are the
+(``scripts/landing_kinematics.py`` measures a reference's landings). Where physics reads more,
+how much depends on the timestep: the floor stops the foot within a substep or two, and the
+frame's mean then depends on where in the frame that falls (the mocap walks' foot ratios fall
+from 1.4–2.1 at 16 substeps a frame towards ~1.3 at 48–64; the procedural walks' stay at 1.0).
+:func:`accelerometer_traces_at` reads both playbacks at output rates up to the substeps' (the
+strap-down output of the substeps' readings, ``PhysicsPlayback(record_substeps=True)``), where
+the floor's stop, a few ms long, reads well above the reference's, which its frames spread over
+1/60 s; those sub-frame readings also carry the contact solver's single-substep impulses and
+depend on the timestep and the contact's stiffness, so they are for diagnosis, not a sensor
+model. Landings are the
 reference's (:func:`reference_landings`, one per step), not the simulated foot's contact
 onsets: a simulated foot also touches down when it bounces or brushes the floor under
 a reference foot hovering a few millimetres above it (``extra_touchdowns``).
@@ -522,11 +531,14 @@ class PhysicsPlayback:
     :class:`~sim.humanoid.Humanoid` (``compile_humanoid`` again).
     """
 
-    def __init__(self, humanoid: Humanoid, motion: Motion, cfg: PhysicsConfig | None = None):
+    def __init__(self, humanoid: Humanoid, motion: Motion, cfg: PhysicsConfig | None = None,
+                 record_substeps: bool = False):
         self.h = humanoid
         self.motion = motion
         self.cfg = cfg = cfg or PhysicsConfig()
         self.log = PhysicsLog()
+        self.record_substeps = record_substeps
+        self._substep_acc: list[np.ndarray] = []
         m = humanoid.model
         self.fps = float(motion.fps)
         self.substeps = cfg.substeps or max(1, int(np.ceil(1.0 / (self.fps * cfg.max_timestep) - 1e-9)))
@@ -558,8 +570,9 @@ class PhysicsPlayback:
             changed = True
         if changed:
             self.qvel_ref, self.qacc_ref = differentiate_qpos(m, self.qpos_ref, 1.0 / self.fps)
-        self.acc_adr = np.concatenate([np.arange(m.nsensordata)[humanoid.sensor_adr[k]]
-                                       for k in humanoid.sensor_adr if k[1] == "acc"])
+        acc_keys = [k for k in humanoid.sensor_adr if k[1] == "acc"]
+        self.acc_adr = np.concatenate([np.arange(m.nsensordata)[humanoid.sensor_adr[k]] for k in acc_keys])
+        self._acc_sensor = [k[0] for k in acc_keys]     # sensor of each 3 columns of acc_adr
         self.weight = float(np.sum(m.body_mass) * np.linalg.norm(m.opt.gravity))
         w = 2 * np.pi * cfg.frequency_hz
         self.kp, self.kd = w * w, 2 * cfg.damping * w
@@ -760,6 +773,24 @@ class PhysicsPlayback:
         meta = dict(mo.meta, physics={"reference_shift_m": self.log.reference_shift_m})
         return Motion(mo.skeleton, root, local, mo.fps, name=mo.name, meta=meta)
 
+    def substep_accelerometers(self, sensors) -> tuple[float, np.ndarray]:
+        """The accelerometer readings of every physics substep played so far (a playback made
+        with ``record_substeps=True``): ``(t0, acc (N, S, 3))``, the clean specific force (m/s²,
+        gravity included, sensor frame) of ``sensors`` (S names of :data:`sim.tc.TC_SENSORS`)
+        at the end of each substep; substep ``j`` spans ``t0 + [j, j + 1] · dt`` seconds from
+        the first frame (``dt = 1 / (fps · substeps)``; ``t0 < 0``: the frames' windows are
+        centred, see :func:`strapdown`). The mean over the ``substeps`` substeps of frame
+        ``i``'s window, ``acc[i k:(i + 1) k].mean(0)``, is that frame's reading."""
+        if not self.record_substeps:
+            raise ValueError("substep_accelerometers needs a playback made with record_substeps=True")
+        for s in sensors:
+            if s not in self._acc_sensor:
+                raise ValueError(f"unknown sensor {s!r}; the humanoid's accelerometers: {self._acc_sensor}")
+        cols = np.array([3 * self._acc_sensor.index(s) + np.arange(3) for s in sensors], int).reshape(-1)
+        a = np.array(self._substep_acc, float).reshape(len(self._substep_acc), -1)
+        k = self.substeps
+        return -(k - k // 2) / (self.fps * k), a[:, cols].reshape(len(a), -1, 3)
+
     # -- streaming ---------------------------------------------------------------
     def __iter__(self) -> Iterator[tuple[int, mujoco.MjData]]:
         m = self.h.model
@@ -790,6 +821,8 @@ class PhysicsPlayback:
             d.qfrc_applied[:] = tau
             mujoco.mj_step2(m, d)
             acc[:] += d.sensordata[self.acc_adr]
+            if self.record_substeps:
+                self._substep_acc.append(d.sensordata[self.acc_adr].copy())
             wrench[:] += (np.linalg.norm(tau[:3]), np.linalg.norm(tau[3:6]), req)
             n_sub += 1
 
@@ -915,15 +948,122 @@ def accelerometer_traces(motion: Motion, sensors, shape=None, cfg: PhysicsConfig
     :data:`sim.tc.TC_SENSORS`) per frame, and the finished :class:`PhysicsPlayback` (its
     ``log`` has the contacts and the summary; ``cfg`` its :class:`PhysicsConfig`). A motion
     that cannot be tracked raises :class:`PhysicsTrackingError`."""
+    _, kin, phys, pb = accelerometer_traces_at(motion, sensors, (), shape, cfg)
+    return kin, phys, pb
+
+
+@dataclass
+class RateTrace:
+    """Accelerometer magnitudes of both playbacks of a motion at one output rate
+    (:func:`accelerometer_traces_at`).
+
+    Attributes:
+        rate_hz: the output rate.
+        t: ``(N,)`` the centre of each output interval, s from the motion's first frame.
+        kinematic, physics: ``(N, S)`` |specific force| (m/s²), the velocity change over the
+            interval divided by its length (what a strap-down integrator outputs at that rate).
+    """
+
+    rate_hz: float
+    t: np.ndarray
+    kinematic: np.ndarray
+    physics: np.ndarray
+
+    def windows(self, frame_windows: list[tuple[int, int]], fps: float) -> list[tuple[int, int]]:
+        """Frame spans ``[a, b)`` (e.g. :meth:`PhysicsLog.landing_windows`) as spans of this
+        trace's samples: those whose centre lies in ``[(a − ½) / fps, (b − ½) / fps)``, the time
+        the frames' own readings cover (at ``rate_hz = fps`` the same frames)."""
+        tol = 1e-9 / fps
+        out = []
+        for a, b in frame_windows:
+            i, j = np.searchsorted(self.t, [(a - 0.5) / fps - tol, (b - 0.5) / fps - tol])
+            if j > i:
+                out.append((int(i), int(j)))
+        return out
+
+    def heel_strike_ratios(self, log: "PhysicsLog", feet, fps: float) -> np.ndarray:
+        """:func:`heel_strike_ratios` at this rate: ``(S,)``, column ``s`` over the landings of
+        foot ``feet[s]`` (0 left, 1 right)."""
+        wins = [self.windows(w, fps) for w in log.landing_windows()]
+        return np.array([heel_strike_ratio(self.kinematic[:, s], self.physics[:, s], wins[f])
+                         for s, f in enumerate(feet)])
+
+
+def strapdown(acc: np.ndarray, n: int) -> np.ndarray:
+    """Means of ``acc (N, ...)`` over consecutive blocks of ``n`` samples: ``(N // n, ...)`` (a
+    strap-down integrator's output, Δv / Δt, from accelerometer samples at ``n`` × its rate;
+    a trailing partial block is dropped)."""
+    N = (len(acc) // n) * n
+    return np.asarray(acc)[:N].reshape(N // n, n, *np.shape(acc)[1:]).mean(axis=1)
+
+
+def kinematic_strapdown(site_pos: np.ndarray, fps: float, t0: np.ndarray, t1: np.ndarray,
+                        gravity: float = cv.GRAVITY) -> np.ndarray:
+    """|specific force| ``(N, S)`` that an accelerometer at world positions ``site_pos (T, S, 3)``
+    (m, one row per frame at ``fps``) outputs over the intervals ``[t0, t1]`` (s from the first
+    frame, within the clip): the velocity change of the C² cubic spline through the frames over
+    the interval divided by its length, less gravity (specific force: a body at rest reads ``gravity``). The
+    frames fix the motion only at 1 / fps; the spline is its smoothest continuation between them
+    (kinematic playback at a rate above the frame rate)."""
+    from scipy.interpolate import CubicSpline
+
+    t = np.arange(len(site_pos)) / fps
+    v = CubicSpline(t, np.asarray(site_pos, float), axis=0).derivative()
+    t0, t1 = np.asarray(t0, float), np.asarray(t1, float)
+    a = (v(t1) - v(t0)) / (t1 - t0)[:, None, None]
+    a[..., 2] += gravity
+    return np.linalg.norm(a, axis=-1)
+
+
+def accelerometer_traces_at(motion: Motion, sensors, rates, shape=None, cfg: PhysicsConfig | None = None
+                            ) -> tuple[dict, np.ndarray, np.ndarray, "PhysicsPlayback"]:
+    """:func:`accelerometer_traces` and the same at other output ``rates`` (Hz): ``(traces,
+    kinematic (T, S), physics (T, S), playback)``, ``traces[rate]`` a :class:`RateTrace`.
+
+    Physics at a rate is the strap-down output of its substeps' accelerometer readings
+    (:func:`strapdown`; the substep rate, 960 Hz at 60 fps, is the highest: the accelerometer
+    as the simulation samples it); kinematic playback at a rate is :func:`kinematic_strapdown`
+    of the sensor sites' positions per frame. A rate must divide the substep rate (``fps ·
+    substeps``); an interval is kept where both are defined (within the clip), so at ``rate =
+    fps`` the physics samples are the frames' own readings, the first and last frame left out.
+    """
     from .humanoid import compile_humanoid
     from .playback import iter_playback
 
+    rates = tuple(float(r) for r in rates)
     h = compile_humanoid(shape)
-    kin = np.array([[np.linalg.norm(h.sensor(d, s, "acc")) for s in sensors] for _, d in iter_playback(h, motion)])
+    sid = [h.model.site(f"imu_{s}").id for s in sensors]
+    kin, pos = [], []
+    for _, d in iter_playback(h, motion):
+        kin.append([np.linalg.norm(h.sensor(d, s, "acc")) for s in sensors])
+        if rates:
+            pos.append(d.site_xpos[sid].copy())
     hp = compile_humanoid(shape)
-    pb = PhysicsPlayback(hp, motion, cfg)
+    pb = PhysicsPlayback(hp, motion, cfg, record_substeps=bool(rates))
     phys = np.array([[np.linalg.norm(hp.sensor(d, s, "acc")) for s in sensors] for _, d in pb])
-    return kin.reshape(-1, len(sensors)), phys.reshape(-1, len(sensors)), pb
+    kin = np.array(kin).reshape(-1, len(sensors))
+    phys = phys.reshape(-1, len(sensors))
+    traces = {}
+    if rates:
+        fps, k = pb.fps, pb.substeps
+        sub_t0, sub = pb.substep_accelerometers(sensors)
+        dt = 1.0 / (fps * k)
+        T = len(pos)
+        for r in rates:
+            n = fps * k / r
+            if r <= 0 or abs(n - round(n)) > 1e-6:
+                ok = [fps * k / m for m in range(1, k + 1) if k % m == 0]
+                raise ValueError(f"output rate {r:g} Hz: the physics substeps come at {fps * k:g} Hz and a "
+                                 f"rate must divide it (e.g. {', '.join(f'{x:g}' for x in ok)})")
+            n = int(round(n))
+            t0 = sub_t0 + np.arange(len(sub) // n) * n * dt
+            t1 = t0 + n * dt
+            keep = (t0 >= -1e-9 / fps) & (t1 <= (T - 1) / fps + 1e-9 / fps)
+            p = np.linalg.norm(strapdown(sub, n), axis=-1)[keep]
+            kk = kinematic_strapdown(np.array(pos), fps, t0[keep], t1[keep], float(-hp.model.opt.gravity[2])) \
+                if keep.any() else np.zeros((0, len(sensors)))
+            traces[r] = RateTrace(r, (t0[keep] + t1[keep]) / 2, kk, p)
+    return traces, kin, phys, pb
 
 
 def physics_report(humanoid: Humanoid, motion: Motion, cfg: PhysicsConfig | None = None) -> dict:

@@ -15,10 +15,10 @@ import pytest
 from sim import conventions as cv
 from sim.humanoid import compile_humanoid
 from sim.motion import Motion
-from sim.physics import (PhysicsConfig, PhysicsPlayback, PhysicsTrackingError, accelerometer_traces,
-                         clear_gliding_heels, heel_strike_ratio, heel_strike_ratios, landing_windows,
-                         physics_report, plant_stance_feet, reference_floor_shift, reference_landings,
-                         touchdowns)
+from sim.physics import (PhysicsConfig, PhysicsPlayback, PhysicsTrackingError, accelerometer_traces_at,
+                         clear_gliding_heels, heel_strike_ratio, heel_strike_ratios, kinematic_strapdown,
+                         landing_windows, physics_report, plant_stance_feet, reference_floor_shift,
+                         reference_landings, strapdown, touchdowns)
 from sim.playback import foot_skate
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
@@ -33,10 +33,12 @@ def _static_motion(h, seconds, root_z_offset=0.0):
     return Motion(sk, root, lq, 60.0, "stand")
 
 
-def _both_modes(motion, shape=None):
+def _both_modes(motion, shape=None, rates=()):
     """``(kin, phys)`` |acc| of :data:`SENSORS` ``(T, 4)`` m/s² on the humanoid of ``shape`` (default
-    the default shape), the physics summary and the playback."""
-    kin, phys, pb = accelerometer_traces(motion, SENSORS, shape)
+    the default shape), the physics summary and the playback (with ``rates``, its
+    :func:`accelerometer_traces_at` traces are ``pb.traces``)."""
+    traces, kin, phys, pb = accelerometer_traces_at(motion, SENSORS, rates, shape)
+    pb.traces = traces
     return kin, phys, pb.log.summary(motion.fps, pb.cfg.fall_height_m), pb
 
 
@@ -109,7 +111,7 @@ def walk_run():
 
     h = compile_humanoid()
     mo = walking(h.skeleton, np.random.default_rng(0), seconds=7.0, stops=False).slice(150, 390)
-    return _both_modes(mo)
+    return _both_modes(mo, rates=(60, 120, 960))
 
 
 def test_walking_is_tracked_with_ground_contact(walk_run):
@@ -146,6 +148,84 @@ def test_procedural_landings_read_the_references_own_stop(walk_run):
     kin, phys, _, pb = walk_run
     foot, shank = _ratios(kin, phys, pb)
     assert 0.9 < foot < 1.15 and 0.9 < shank < 1.15
+
+
+def test_heel_strikes_above_the_frame_rate(walk_run):
+    """At output rates above the frame rate (the strap-down output of the physics substeps'
+    readings, and of the spline through the kinematic frames) the floor's stop, a few ms long,
+    reads above the reference's, which the frames spread over 1/60 s; at 60 and 120 Hz both
+    playbacks read the same velocity change (measured 0.98 / 0.86 at 60 Hz, 0.99 / 0.85 at
+    120 Hz, 4.05 / 2.08 at 960 Hz; 2.96 / 1.67 there with 32 substeps a frame: that figure
+    depends on the timestep and the contact's stiffness, the 60 Hz one does not)."""
+    kin, phys, _, pb = walk_run
+    tr = pb.traces
+    # at the frame rate the strap-down output of the substeps is the frames' own reading
+    i = np.round(tr[60.0].t * 60.0).astype(int)
+    np.testing.assert_allclose(tr[60.0].physics, phys[i], atol=1e-9)
+    assert len(i) == len(phys) - 2 and i[0] == 1                     # the first and last frame left out
+    r = {rate: _rate_ratios(tr[rate], pb) for rate in (60.0, 120.0, 960.0)}     # (foot, shank)
+    assert 0.9 < r[60.0][0] < 1.15 and 0.8 < r[60.0][1] < 1.15
+    assert 0.9 < r[120.0][0] < 1.2 and 0.8 < r[120.0][1] < 1.15
+    assert r[960.0][0] > 2.0 and r[960.0][1] > 1.3
+
+
+def test_procedural_heel_strike_ratio_does_not_depend_on_the_timestep(walk_run):
+    """The 60 Hz heel-strike ratio of the procedural walk is the velocity change over the frame,
+    the same in both playbacks whatever the timestep: with 32 substeps a frame (half the default
+    timestep) it moves by less than 0.05 (measured 0.99 / 0.90 with 16 and with 32). (The mocap
+    walks' ratios do depend on it: ``benchmarks/bench_physics.py --table --substeps 48``.)"""
+    from sim.motions.walking import walking
+
+    kin, phys, _, pb = walk_run
+    h = compile_humanoid()
+    mo = walking(h.skeleton, np.random.default_rng(0), seconds=7.0, stops=False).slice(150, 390)
+    assert pb.substeps == 16
+    kin32, phys32, pb32 = accelerometer_traces_at(mo, SENSORS, (), cfg=PhysicsConfig(substeps=32))[1:]
+    assert pb32.substeps == 32
+    np.testing.assert_allclose(_ratios(kin32, phys32, pb32), _ratios(kin, phys, pb), atol=0.05)
+
+
+def _rate_ratios(trace, pb):
+    r = trace.heel_strike_ratios(pb.log, (0, 0, 1, 1), 60.0)
+    return float(np.nanmean(r[[0, 2]])), float(np.nanmean(r[[1, 3]]))
+
+
+def test_substep_accelerometers_and_strapdown_at_rest():
+    """Standing still, every substep's accelerometer reads gravity, and the strap-down means of
+    ``substeps`` of them are the frames' readings (the vectors, bit for bit up to rounding)."""
+    h = compile_humanoid()
+    pb = PhysicsPlayback(h, _static_motion(h, 0.5), record_substeps=True)
+    frames = np.array([[h.sensor(d, s, "acc") for s in SENSORS] for _, d in pb])
+    t0, sub = pb.substep_accelerometers(SENSORS)
+    k = pb.substeps
+    # the half window before the first frame, then every frame's k (the last one's second half
+    # is played once the playback is asked for the frame after it)
+    assert sub.shape == (len(frames) * k + k // 2, 4, 3) and t0 == pytest.approx(-0.5 / 60.0)
+    np.testing.assert_allclose(strapdown(sub, k), frames, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(sub[k:], axis=-1), 9.81, atol=0.05)   # past the first frame
+    with pytest.raises(ValueError, match="unknown sensor"):
+        pb.substep_accelerometers(["L_Hoof"])
+    with pytest.raises(ValueError, match="record_substeps"):
+        PhysicsPlayback(compile_humanoid(), _static_motion(h, 0.1)).substep_accelerometers(SENSORS)
+    with pytest.raises(ValueError, match="must divide"):
+        accelerometer_traces_at(_static_motion(h, 0.1), SENSORS, (100,))
+
+
+def test_kinematic_strapdown_analytic():
+    """A point bobbing z = A sin(ωt) sampled at 60 Hz: over [t0, t1] the strap-down output is the
+    velocity change over the interval, Aω (cos ωt1 − cos ωt0) / (t1 − t0), plus gravity (the spline
+    is within 0.1 % of the peak, 1 Hz motion); a point at rest reads gravity."""
+    A, w, fps = 0.05, 2 * np.pi * 1.0, 60.0
+    t = np.arange(121) / fps
+    pos = np.zeros((121, 2, 3))
+    pos[:, 0, 2] = A * np.sin(w * t)
+    pos[:, 1] = [0.3, 0.2, 0.1]
+    t0 = np.linspace(0.5, 1.4, 37)
+    t1 = t0 + 1 / 480.0
+    got = kinematic_strapdown(pos, fps, t0, t1)
+    want = 9.81 + A * w * (np.cos(w * t1) - np.cos(w * t0)) / (t1 - t0)
+    np.testing.assert_allclose(got[:, 0], np.abs(want), atol=1e-3 * A * w * w)
+    np.testing.assert_allclose(got[:, 1], 9.81, atol=1e-12)
 
 
 def test_simulated_motion_is_the_simulated_body(walk_run):
