@@ -25,10 +25,12 @@ floor, and the residual force the controller asks for in them; the shank acceler
 median, 99th percentile and largest reading in both playbacks (``scripts/gait_imu_real_vs_sim.py``
 compares them with a real Xsens tibia sensor); and the peaks outside every landing window
 (:func:`outside_landings`: physics spikes, most of them at toe-offs on the mocap walks).
+``--shapes`` prints the same figures on the other subject shapes (:func:`shapes_table`).
 ``--table --rates`` adds a table of the heel-strike ratios at output rates of 60-960 Hz
 (:func:`sim.physics.accelerometer_traces_at`: physics as the strap-down output of its substeps,
 kinematic playback as that of the C² spline through its frames); ``--substeps N`` plays with
-``PhysicsConfig(substeps=N)`` (32: half the timestep), to see which figures depend on it.
+``PhysicsConfig(substeps=N)`` (the default is 48 at 60 fps; 16: the timestep of the controller,
+960 Hz), to see which figures depend on it.
 """
 from __future__ import annotations
 
@@ -74,7 +76,7 @@ REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 
 
 RATES = (60.0, 120.0, 240.0, 480.0, 960.0)
-"""Output rates of ``--table --rates`` (Hz; each must divide the substep rate, 960 Hz by default)."""
+"""Output rates of ``--table --rates`` (Hz; each must divide the substep rate: 2880 Hz by default, 960 with ``--substeps 16``)."""
 
 
 def table(landings: bool = False, root_weight: float | None = None, rates: bool = False,
@@ -149,6 +151,42 @@ def table(landings: bool = False, root_weight: float | None = None, rates: bool 
             print(f"| {name} | " + " | ".join(f"{f:.2f} / {k:.2f}" for f, k in rr) + " |")
 
 
+def shapes_table(substeps: int | None = None) -> None:
+    """The issue's figures on other subject shapes: the fast walk (walking3 of seed 7, 8 s, on each
+    shape's own skeleton, for tall_slim, heavy_male and petite_slim) and the real walks retargeted
+    onto every shape of :data:`sim.humanoid.SUBJECT_SHAPES` (what the slow tests
+    ``-k "fast_walk or other_shapes"`` assert)."""
+    from sim.bvh import read_bvh
+    from sim.humanoid import SUBJECT_SHAPES, compile_humanoid
+    from sim.motions import library
+    from sim.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces, heel_strike_ratios
+    from sim.retarget import prepare_motion
+
+    cfg = PhysicsConfig(**({} if substeps is None else {"substeps": substeps}))
+    data = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh"
+    runs = [("walking3 (seed 7)", s, None) for s in ("tall_slim", "heavy_male", "petite_slim")]
+    runs += [(n[:-4], s, data / n) for n in REAL_WALKS if (data / n).is_file() for s in SUBJECT_SHAPES]
+    print("| walk | shape | tracking_error_mm | fell | foot_skate_mm | ground_penetration_max_mm | "
+          "residual_force_mean_n (% weight) | heel strike foot / shank | landings | extra touchdowns |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, shape, path in runs:
+        sh = SUBJECT_SHAPES[shape]
+        skel = compile_humanoid(sh).skeleton
+        mo = (prepare_motion(read_bvh(path), skel)[0] if path is not None
+              else library(7, 8.0, skel, names=["walking3"])["walking3"])
+        try:
+            kin, phys, pb = accelerometer_traces(mo, ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg"), sh, cfg)
+        except PhysicsTrackingError as e:
+            print(f"| {name} | {shape} | NOT TRACKED: {e} |")
+            continue
+        r = pb.log.summary(mo.fps, pb.cfg.fall_height_m)
+        hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))
+        print(f"| {name} | {shape} | {r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | "
+              f"{r['foot_skate_mm']:.1f} | {r['ground_penetration_max_mm']:.1f} | {r['residual_force_mean_n']:.0f} "
+              f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {np.nanmean(hs[[0, 2]]):.2f} / "
+              f"{np.nanmean(hs[[1, 3]]):.2f} | {r['landings']} | {r['extra_touchdowns']} |", flush=True)
+
+
 def _spread(x: np.ndarray) -> str:
     return f"median {np.median(x):.1f}, 99th percentile {np.percentile(x, 99):.1f}, largest {x.max():.1f}"
 
@@ -192,12 +230,17 @@ def main(argv=None) -> int:
                     help="with --table: PhysicsConfig.root_weight (default: the config's default)")
     ap.add_argument("--rates", action="store_true",
                     help="with --table: the heel-strike ratios at output rates from 60 to 960 Hz too")
+    ap.add_argument("--shapes", action="store_true",
+                    help="print the issue's figures on the other subject shapes instead (fast walk, real walks)")
     ap.add_argument("--substeps", type=int, default=None,
-                    help="with --table: PhysicsConfig.substeps (default: 16 at 60 fps; 32 halves the timestep)")
+                    help="with --table or --shapes: PhysicsConfig.substeps (default: 48 at 60 fps)")
     a = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
+    if a.shapes:
+        shapes_table(a.substeps)
+        return 0
     if a.table:
         table(a.landings, a.root_weight, a.rates, a.substeps)
         return 0

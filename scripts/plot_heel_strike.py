@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=float, default=2.5, help="first second plotted (default 2.5: past the T-pose)")
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--rate", type=float, default=None,
-                    help="output rate in Hz dividing 960 (the physics substeps' rate), e.g. 960: the "
+                    help="output rate in Hz dividing 2880 (the physics substeps' rate), e.g. 960: the "
                          "accelerometers as the simulation samples them (default: the frames, 60 Hz)")
     ap.add_argument("--out", default=None,
                     help="default docs/heel_strike.png (docs/heel_strike_<rate>hz.png with --rate)")

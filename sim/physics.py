@@ -3,7 +3,8 @@
 Kinematic playback (:mod:`sim.playback`) moves the body exactly through the motion
 but nothing touches the floor. Here the humanoid is simulated by MuJoCo
 (``mj_step``, soft contacts with the floor, friction) and driven by a
-contact-consistent computed-torque controller, every physics substep:
+contact-consistent computed-torque controller at 960 Hz (every third physics substep of
+0.35 ms; its output held in between):
 
 1. Reference ``q*, q̇*, q̈*`` from the kinematic trajectory, interpolated to the
    substep (``mj_integratePos`` between frames, so quaternions stay on the manifold).
@@ -45,8 +46,8 @@ contact-consistent computed-torque controller, every physics substep:
 
 The contact forces that act are MuJoCo's own (elliptic cone, ``impratio`` against
 creeping, torsional friction for the sole's contact patch, a stiff ``contact_timeconst``
-of 2 ms at 16 substeps per 60 Hz frame, so a loaded toe sinks ~2 mm, not ~1 cm as with
-5 ms), not the planned ones, so heel strikes
+of 2 ms, so a loaded toe sinks ~2 mm, not ~1 cm as with 5 ms; 48 substeps per 60 Hz frame
+resolve it), not the planned ones, so heel strikes
 decelerate the feet and the accelerometers see the impact. The accelerometer of
 each frame is the mean over the substeps of the frame's window centred on the
 frame time (what an Xsens strap-down integrator outputs, Δv / Δt); the other sensors
@@ -58,9 +59,10 @@ floor (a retargeted clip before its stance feet are planted: up to 5.5 cm deep).
 the reference stops the heel within a frame or two, and its terminal swing decelerates the foot harder just
 before (the procedural walk, most mocap landings), the two peaks are alike
 (``scripts/landing_kinematics.py`` measures a reference's landings). Where physics reads more,
-how much depends on the timestep: the floor stops the foot within a substep or two, and the
-frame's mean then depends on where in the frame that falls (the mocap walks' foot ratios fall
-from 1.4–2.1 at 16 substeps a frame towards ~1.3 at 48–64; the procedural walks' stay at 1.0).
+how much depended on the timestep while it was the controller's 1/960 s (16 substeps a frame,
+where the 2 ms contact is at MuJoCo's limit of two timesteps): the mocap walks' foot ratios
+were 1.45 and 2.11 there and 1.3–1.6 at 32–96 substeps, where they stay (the procedural walks'
+stay at 1.0 at every timestep). Hence the finer physics step under the same controller.
 :func:`accelerometer_traces_at` reads both playbacks at output rates up to the substeps' (the
 strap-down output of the substeps' readings, ``PhysicsPlayback(record_substeps=True)``), where
 the floor's stop, a few ms long, reads well above the reference's, which its frames spread over
@@ -134,11 +136,14 @@ class PhysicsConfig:
 
     Attributes:
         substeps: physics steps per motion frame (timestep = 1 / (fps · substeps)); None:
-            the fewest that make the timestep at most ``max_timestep`` (16 at 60 fps).
-        max_timestep: s, for ``substeps = None``.
+            the fewest that make the timestep at most ``max_timestep`` (48 at 60 fps).
+        max_timestep: s, for ``substeps = None``: 1/2880 s, a seventh of the 2 ms contact time
+            constant (at 1/960 s, twice the timestep, the landings' readings depended on it).
+        max_control_timestep: the controller runs every ``floor(max_control_timestep /
+            timestep)`` substeps (3 at the defaults: 960 Hz) and its torques are held in
+            between (it costs several times a MuJoCo step).
         frequency_hz, damping: PD gains as a natural frequency and damping ratio in
             acceleration space (``Kp = ω²``, ``Kd = 2ζω``): 8 Hz, critically damped.
-            (The 2 ms contact time constant needs a timestep of about 1 ms.)
         friction: floor friction coefficient used by MuJoCo (elliptic cone); the
             planner uses ``planning_friction`` (smaller, to stay inside the real cone).
         impratio: MuJoCo's frictional-to-normal impedance ratio (> 1: less creep).
@@ -186,7 +191,8 @@ class PhysicsConfig:
     """
 
     substeps: int | None = None
-    max_timestep: float = 1.0 / 960.0
+    max_timestep: float = 1.0 / 2880.0
+    max_control_timestep: float = 1.0 / 960.0
     frequency_hz: float = 8.0
     damping: float = 1.0
     friction: float = 1.0
@@ -543,6 +549,7 @@ class PhysicsPlayback:
         self.fps = float(motion.fps)
         self.substeps = cfg.substeps or max(1, int(np.ceil(1.0 / (self.fps * cfg.max_timestep) - 1e-9)))
         m.opt.timestep = dt = 1.0 / (self.fps * self.substeps)
+        self.control_every = max(1, int(np.floor(cfg.max_control_timestep / dt + 1e-9)))
         m.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
         m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         m.opt.impratio = cfg.impratio
@@ -813,11 +820,17 @@ class PhysicsPlayback:
         cos_lim = np.cos(np.deg2rad(cfg.max_root_angle_deg) / 2.0)
         name = self.motion.name
 
+        every = self.control_every
+        held = {"n": 0, "tau": None, "req": 0.0}    # the controller's output, held between its updates
+
         def substep(i, s):
             nonlocal n_sub
-            q, v, a = self._reference(i, s / k) if i < T - 1 else self._reference(i, 0.0)
             mujoco.mj_step1(m, d)
-            tau, req = self._control(d, q, v, a)
+            if held["n"] % every == 0:
+                q, v, a = self._reference(i, s / k) if i < T - 1 else self._reference(i, 0.0)
+                held["tau"], held["req"] = self._control(d, q, v, a)
+            held["n"] += 1
+            tau, req = held["tau"], held["req"]
             d.qfrc_applied[:] = tau
             mujoco.mj_step2(m, d)
             acc[:] += d.sensordata[self.acc_adr]
@@ -1021,7 +1034,7 @@ def accelerometer_traces_at(motion: Motion, sensors, rates, shape=None, cfg: Phy
     kinematic (T, S), physics (T, S), playback)``, ``traces[rate]`` a :class:`RateTrace`.
 
     Physics at a rate is the strap-down output of its substeps' accelerometer readings
-    (:func:`strapdown`; the substep rate, 960 Hz at 60 fps, is the highest: the accelerometer
+    (:func:`strapdown`; the substep rate, 2880 Hz at 60 fps, is the highest: the accelerometer
     as the simulation samples it); kinematic playback at a rate is :func:`kinematic_strapdown`
     of the sensor sites' positions per frame. A rate must divide the substep rate (``fps ·
     substeps``); an interval is kept where both are defined (within the clip), so at ``rate =

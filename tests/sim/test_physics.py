@@ -144,7 +144,7 @@ def test_procedural_landings_read_the_references_own_stop(walk_run):
     """The procedural reference stops its heel at the floor itself (within a frame or two,
     ``scripts/landing_kinematics.py``), so kinematic playback already sees its heel strikes and at
     60 Hz (Delta v / Delta t over a frame in both modes) physics must read the same peaks: neither
-    miss the impact nor invent one (measured 1.01 foot, 0.92 shank)."""
+    miss the impact nor invent one (measured 1.00 foot, 0.92 shank)."""
     kin, phys, _, pb = walk_run
     foot, shank = _ratios(kin, phys, pb)
     assert 0.9 < foot < 1.15 and 0.9 < shank < 1.15
@@ -154,9 +154,10 @@ def test_heel_strikes_above_the_frame_rate(walk_run):
     """At output rates above the frame rate (the strap-down output of the physics substeps'
     readings, and of the spline through the kinematic frames) the floor's stop, a few ms long,
     reads above the reference's, which the frames spread over 1/60 s; at 60 and 120 Hz both
-    playbacks read the same velocity change (measured 0.98 / 0.86 at 60 Hz, 0.99 / 0.85 at
-    120 Hz, 4.05 / 2.08 at 960 Hz; 2.96 / 1.67 there with 32 substeps a frame: that figure
-    depends on the timestep and the contact's stiffness, the 60 Hz one does not)."""
+    playbacks read the same velocity change (measured 0.99 / 0.89 at 60 Hz, 1.00 / 0.88 at
+    120 Hz, 3.43 / 1.68 at 960 Hz; there 5.01 / 2.28 with 16 substeps a frame and 3.48 / 1.73
+    with 64: that figure depends on the timestep and the contact's stiffness, the 60 Hz one
+    does not)."""
     kin, phys, _, pb = walk_run
     tr = pb.traces
     # at the frame rate the strap-down output of the substeps is the frames' own reading
@@ -171,18 +172,19 @@ def test_heel_strikes_above_the_frame_rate(walk_run):
 
 def test_procedural_heel_strike_ratio_does_not_depend_on_the_timestep(walk_run):
     """The 60 Hz heel-strike ratio of the procedural walk is the velocity change over the frame,
-    the same in both playbacks whatever the timestep: with 32 substeps a frame (half the default
-    timestep) it moves by less than 0.05 (measured 0.99 / 0.90 with 16 and with 32). (The mocap
-    walks' ratios do depend on it: ``benchmarks/bench_physics.py --table --substeps 48``.)"""
+    the same in both playbacks whatever the timestep: with 16 substeps a frame (three times the
+    default timestep; the controller at the same 960 Hz) it moves by less than 0.05 (measured
+    1.00-1.01 / 0.92 at 16, 32, 48 and 64). (The mocap walks' ratios do depend on it at 16:
+    ``benchmarks/bench_physics.py --table --substeps 16``.)"""
     from sim.motions.walking import walking
 
     kin, phys, _, pb = walk_run
     h = compile_humanoid()
     mo = walking(h.skeleton, np.random.default_rng(0), seconds=7.0, stops=False).slice(150, 390)
-    assert pb.substeps == 16
-    kin32, phys32, pb32 = accelerometer_traces_at(mo, SENSORS, (), cfg=PhysicsConfig(substeps=32))[1:]
-    assert pb32.substeps == 32
-    np.testing.assert_allclose(_ratios(kin32, phys32, pb32), _ratios(kin, phys, pb), atol=0.05)
+    assert (pb.substeps, pb.control_every) == (48, 3)
+    kin16, phys16, pb16 = accelerometer_traces_at(mo, SENSORS, (), cfg=PhysicsConfig(substeps=16))[1:]
+    assert (pb16.substeps, pb16.control_every) == (16, 1)
+    np.testing.assert_allclose(_ratios(kin16, phys16, pb16), _ratios(kin, phys, pb), atol=0.05)
 
 
 def _rate_ratios(trace, pb):
@@ -430,7 +432,7 @@ def _real_walk(name, shape=None):
 def test_real_walking_bvh_physics(name):
     """The real walking clips on the default humanoid: the issue's figures, and at the reference's
     landings physics reads at least kinematic playback's peaks, more on average (measured: CMU
-    1.45 foot / 1.39 shank, Bandai 2.11 / 1.73; per landing 0.8-4.6)."""
+    1.39 foot / 1.36 shank, Bandai 1.33 / 1.54; per landing 0.8-4.1)."""
     kin, phys, rep, pb = _real_walk(name)
     _issue_figures(rep, kin, phys, pb)
     foot, shank = _ratios(kin, phys, pb)
@@ -444,7 +446,7 @@ def test_real_walking_bvh_physics(name):
 @pytest.mark.parametrize("name", REAL_WALKS)
 def test_real_walking_bvh_physics_other_shapes(name, shape):
     """The same clips retargeted onto each subject shape: the issue's figures, and physics reads at
-    least kinematic playback's landing peaks (measured 1.21-1.88 foot, 1.27-1.89 shank)."""
+    least kinematic playback's landing peaks (measured 1.18-1.57 foot, 1.33-1.78 shank)."""
     from sim.humanoid import SUBJECT_SHAPES
 
     kin, phys, rep, pb = _real_walk(name, SUBJECT_SHAPES[shape])
