@@ -785,9 +785,9 @@ class PhysicsPlayback:
         with ``record_substeps=True``): ``(t0, acc (N, S, 3))``, the clean specific force (m/s²,
         gravity included, sensor frame) of ``sensors`` (S names of :data:`sim.tc.TC_SENSORS`)
         at the end of each substep; substep ``j`` spans ``t0 + [j, j + 1] · dt`` seconds from
-        the first frame (``dt = 1 / (fps · substeps)``; ``t0 < 0``: the frames' windows are
-        centred, see :func:`strapdown`). The mean over the ``substeps`` substeps of frame
-        ``i``'s window, ``acc[i k:(i + 1) k].mean(0)``, is that frame's reading."""
+        the first frame (``dt = 1 / (fps · substeps)``; ``t0 < 0``: each frame's window is
+        centred on its time). The mean over the ``k = substeps`` substeps of frame ``i``'s
+        window, ``acc[i k:(i + 1) k].mean(0)`` (:func:`strapdown`), is that frame's reading."""
         if not self.record_substeps:
             raise ValueError("substep_accelerometers needs a playback made with record_substeps=True")
         for s in sensors:
@@ -1015,9 +1015,9 @@ def kinematic_strapdown(site_pos: np.ndarray, fps: float, t0: np.ndarray, t1: np
     """|specific force| ``(N, S)`` that an accelerometer at world positions ``site_pos (T, S, 3)``
     (m, one row per frame at ``fps``) outputs over the intervals ``[t0, t1]`` (s from the first
     frame, within the clip): the velocity change of the C² cubic spline through the frames over
-    the interval divided by its length, less gravity (specific force: a body at rest reads ``gravity``). The
-    frames fix the motion only at 1 / fps; the spline is its smoothest continuation between them
-    (kinematic playback at a rate above the frame rate)."""
+    the interval divided by its length, less gravity (specific force: a body at rest reads
+    ``gravity``). The frames fix the motion only at 1 / fps; the spline is its smoothest
+    continuation between them (kinematic playback at a rate above the frame rate)."""
     from scipy.interpolate import CubicSpline
 
     t = np.arange(len(site_pos)) / fps
