@@ -75,6 +75,9 @@ def _loop(frames_iter, renderer, hum):
 REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 
 
+SENSORS = ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg")
+"""The accelerometers of the tables (the heel-strike ratios' feet: 0, 0, 1, 1)."""
+
 RATES = (60.0, 120.0, 240.0, 480.0, 960.0)
 """Output rates of ``--table --rates`` (Hz; each must divide the substep rate: 2880 Hz by default, 960 with ``--substeps 16``)."""
 
@@ -83,8 +86,8 @@ def table(landings: bool = False, root_weight: float | None = None, rates: bool 
           substeps: int | None = None) -> None:
     from sim.humanoid import compile_humanoid
     from sim.motions import library
-    from sim.physics import (PhysicsConfig, PhysicsTrackingError, accelerometer_traces_at, heel_strike_ratios,
-                             landing_windows, reference_landings)
+    from sim.physics import (PhysicsConfig, PhysicsTrackingError, accelerometer_traces_at, landing_windows,
+                             reference_landings)
 
     skel = compile_humanoid().skeleton
     walks = {n: m.slice(150, 510) for n, m in library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()}
@@ -95,7 +98,6 @@ def table(landings: bool = False, root_weight: float | None = None, rates: bool 
             from sim.retarget import prepare_motion
 
             walks[name[:-4]] = prepare_motion(read_bvh(data / name), skel)[0]
-    sensors = ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg")
     print("| walk | frames | tracking_error_mm | fell | foot_skate_mm | ground_penetration_max_mm | "
           "residual_force_mean_n (% weight) | heel strike foot / shank | landings | extra touchdowns | "
           "airborne frames | heel lift frames |")
@@ -105,7 +107,7 @@ def table(landings: bool = False, root_weight: float | None = None, rates: bool 
     by_rate = []
     for name, mo in walks.items():
         try:
-            traces, kin, phys, pb = accelerometer_traces_at(mo, sensors, RATES if rates else (), cfg=cfg)
+            traces, kin, phys, pb = accelerometer_traces_at(mo, SENSORS, RATES if rates else (), cfg=cfg)
         except PhysicsTrackingError as e:
             print(f"| {name} | {mo.num_frames} | NOT TRACKED: {e} |")
             continue
@@ -113,12 +115,8 @@ def table(landings: bool = False, root_weight: float | None = None, rates: bool 
             hr = [traces[r].heel_strike_ratios(pb.log, (0, 0, 1, 1), mo.fps) for r in RATES]
             by_rate.append((name, [(np.nanmean(h[[0, 2]]), np.nanmean(h[[1, 3]])) for h in hr]))
         r = pb.log.summary(mo.fps, pb.cfg.fall_height_m)
-        hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))      # sensors: L foot, L shank, R ...
-        ratio = [np.nanmean(hs[[0, 2]]), np.nanmean(hs[[1, 3]])]
-        print(f"| {name} | {r['frames']} | {r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | "
-              f"{r['foot_skate_mm']:.1f} | {r['ground_penetration_max_mm']:.1f} | {r['residual_force_mean_n']:.0f} "
-              f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {ratio[0]:.2f} / {ratio[1]:.2f} | "
-              f"{r['landings']} | {r['extra_touchdowns']} | {r['airborne_frames']} | {r['heel_lift_frames']} |")
+        print(f"| {name} | {r['frames']} | {_issue_cells(r, kin, phys, pb)} | {r['airborne_frames']} | "
+              f"{r['heel_lift_frames']} |")
         if landings:
             print(f"|   shank |acc| (m/s², both sides): kinematic {_spread(kin[:, [1, 3]])}; "
                   f"physics {_spread(phys[:, [1, 3]])} |")
@@ -159,7 +157,7 @@ def shapes_table(substeps: int | None = None) -> None:
     from sim.bvh import read_bvh
     from sim.humanoid import SUBJECT_SHAPES, compile_humanoid
     from sim.motions import library
-    from sim.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces, heel_strike_ratios
+    from sim.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces
     from sim.retarget import prepare_motion
 
     cfg = PhysicsConfig(**({} if substeps is None else {"substeps": substeps}))
@@ -175,16 +173,25 @@ def shapes_table(substeps: int | None = None) -> None:
         mo = (prepare_motion(read_bvh(path), skel)[0] if path is not None
               else library(7, 8.0, skel, names=["walking3"])["walking3"])
         try:
-            kin, phys, pb = accelerometer_traces(mo, ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg"), sh, cfg)
+            kin, phys, pb = accelerometer_traces(mo, SENSORS, sh, cfg)
         except PhysicsTrackingError as e:
             print(f"| {name} | {shape} | NOT TRACKED: {e} |")
             continue
         r = pb.log.summary(mo.fps, pb.cfg.fall_height_m)
-        hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))
-        print(f"| {name} | {shape} | {r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | "
-              f"{r['foot_skate_mm']:.1f} | {r['ground_penetration_max_mm']:.1f} | {r['residual_force_mean_n']:.0f} "
-              f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {np.nanmean(hs[[0, 2]]):.2f} / "
-              f"{np.nanmean(hs[[1, 3]]):.2f} | {r['landings']} | {r['extra_touchdowns']} |", flush=True)
+        print(f"| {name} | {shape} | {_issue_cells(r, kin, phys, pb)} |", flush=True)
+
+
+def _issue_cells(r: dict, kin: np.ndarray, phys: np.ndarray, pb) -> str:
+    """The table cells both tables share, from the summary ``r`` and the :data:`SENSORS` traces:
+    tracking, fell, skate, penetration, residual (N and % weight), heel strike foot / shank (mean
+    of the two sides), landings, extra touchdowns."""
+    from sim.physics import heel_strike_ratios
+
+    hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))
+    return (f"{r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | {r['foot_skate_mm']:.1f} | "
+            f"{r['ground_penetration_max_mm']:.1f} | {r['residual_force_mean_n']:.0f} "
+            f"({100 * r['residual_force_mean_n'] / pb.weight:.0f} %) | {np.nanmean(hs[[0, 2]]):.2f} / "
+            f"{np.nanmean(hs[[1, 3]]):.2f} | {r['landings']} | {r['extra_touchdowns']}")
 
 
 def _spread(x: np.ndarray) -> str:

@@ -820,17 +820,15 @@ class PhysicsPlayback:
         cos_lim = np.cos(np.deg2rad(cfg.max_root_angle_deg) / 2.0)
         name = self.motion.name
 
-        every = self.control_every
-        held = {"n": 0, "tau": None, "req": 0.0}    # the controller's output, held between its updates
+        n_step, tau, req = 0, None, 0.0     # the controller's output is held between its updates
 
         def substep(i, s):
-            nonlocal n_sub
+            nonlocal n_sub, n_step, tau, req
             mujoco.mj_step1(m, d)
-            if held["n"] % every == 0:
+            if n_step % self.control_every == 0:
                 q, v, a = self._reference(i, s / k) if i < T - 1 else self._reference(i, 0.0)
-                held["tau"], held["req"] = self._control(d, q, v, a)
-            held["n"] += 1
-            tau, req = held["tau"], held["req"]
+                tau, req = self._control(d, q, v, a)
+            n_step += 1
             d.qfrc_applied[:] = tau
             mujoco.mj_step2(m, d)
             acc[:] += d.sensordata[self.acc_adr]
@@ -944,11 +942,13 @@ def heel_strike_ratio(kinematic: np.ndarray, physics: np.ndarray, windows: list[
     return float(p / k)
 
 
-def heel_strike_ratios(kinematic: np.ndarray, physics: np.ndarray, log: "PhysicsLog", feet) -> np.ndarray:
+def heel_strike_ratios(kinematic: np.ndarray, physics: np.ndarray, log: "PhysicsLog", feet,
+                       windows: list | None = None) -> np.ndarray:
     """:func:`heel_strike_ratio` per column of ``kinematic, physics (T, S)`` (e.g. the
     accelerometer magnitudes of S sensors), over the landings of foot ``feet[s]`` (0 left,
-    1 right) in ``log`` (:meth:`PhysicsLog.landing_windows`): ``(S,)``."""
-    wins = log.landing_windows()
+    1 right) in ``log`` (:meth:`PhysicsLog.landing_windows`, or ``windows``: per foot, spans of
+    these samples): ``(S,)``."""
+    wins = log.landing_windows() if windows is None else windows
     return np.array([heel_strike_ratio(kinematic[:, s], physics[:, s], wins[f]) for s, f in enumerate(feet)])
 
 
@@ -997,9 +997,8 @@ class RateTrace:
     def heel_strike_ratios(self, log: "PhysicsLog", feet, fps: float) -> np.ndarray:
         """:func:`heel_strike_ratios` at this rate: ``(S,)``, column ``s`` over the landings of
         foot ``feet[s]`` (0 left, 1 right)."""
-        wins = [self.windows(w, fps) for w in log.landing_windows()]
-        return np.array([heel_strike_ratio(self.kinematic[:, s], self.physics[:, s], wins[f])
-                         for s, f in enumerate(feet)])
+        return heel_strike_ratios(self.kinematic, self.physics, log, feet,
+                                  [self.windows(w, fps) for w in log.landing_windows()])
 
 
 def strapdown(acc: np.ndarray, n: int) -> np.ndarray:
@@ -1044,6 +1043,17 @@ def accelerometer_traces_at(motion: Motion, sensors, rates, shape=None, cfg: Phy
     from .playback import iter_playback
 
     rates = tuple(float(r) for r in rates)
+    hp = compile_humanoid(shape)
+    pb = PhysicsPlayback(hp, motion, cfg, record_substeps=bool(rates))
+    fps, k = pb.fps, pb.substeps
+    blocks = {}                                          # rate -> substeps per output interval
+    for r in rates:
+        n = fps * k / r if r > 0 else 0.5
+        if abs(n - round(n)) > 1e-6 or round(n) < 1:
+            ok = [fps * k / m for m in range(1, k + 1) if k % m == 0]
+            raise ValueError(f"output rate {r:g} Hz: the physics substeps come at {fps * k:g} Hz and a "
+                             f"rate must divide it (e.g. {', '.join(f'{x:g}' for x in ok)})")
+        blocks[r] = int(round(n))
     h = compile_humanoid(shape)
     sid = [h.model.site(f"imu_{s}").id for s in sensors]
     kin, pos = [], []
@@ -1051,24 +1061,15 @@ def accelerometer_traces_at(motion: Motion, sensors, rates, shape=None, cfg: Phy
         kin.append([np.linalg.norm(h.sensor(d, s, "acc")) for s in sensors])
         if rates:
             pos.append(d.site_xpos[sid].copy())
-    hp = compile_humanoid(shape)
-    pb = PhysicsPlayback(hp, motion, cfg, record_substeps=bool(rates))
     phys = np.array([[np.linalg.norm(hp.sensor(d, s, "acc")) for s in sensors] for _, d in pb])
     kin = np.array(kin).reshape(-1, len(sensors))
     phys = phys.reshape(-1, len(sensors))
     traces = {}
     if rates:
-        fps, k = pb.fps, pb.substeps
         sub_t0, sub = pb.substep_accelerometers(sensors)
         dt = 1.0 / (fps * k)
         T = len(pos)
-        for r in rates:
-            n = fps * k / r
-            if r <= 0 or abs(n - round(n)) > 1e-6:
-                ok = [fps * k / m for m in range(1, k + 1) if k % m == 0]
-                raise ValueError(f"output rate {r:g} Hz: the physics substeps come at {fps * k:g} Hz and a "
-                                 f"rate must divide it (e.g. {', '.join(f'{x:g}' for x in ok)})")
-            n = int(round(n))
+        for r, n in blocks.items():
             t0 = sub_t0 + np.arange(len(sub) // n) * n * dt
             t1 = t0 + n * dt
             keep = (t0 >= -1e-9 / fps) & (t1 <= (T - 1) / fps + 1e-9 / fps)

@@ -719,9 +719,9 @@ def resample(motion: Motion, fps: float = 60.0) -> Motion:
 
     Rotations ``(T, J, 4)`` w x y z: a cubic spline through the source frames of each
     quaternion component (signs aligned along time), renormalised; root ``(T, 3)``
-    metres: a cubic spline. Both are exact at the source frames and have continuous
-    first and second derivatives, so the simulated accelerometers and gyros see no
-    artefact of the source's frame rate. (Slerp between the two nearest source frames,
+    metres: a cubic spline (with fewer than 4 source frames: slerp and linear). Both are
+    exact at the source frames and have continuous first and second derivatives, so the
+    simulated accelerometers and gyros see no artefact of the source's frame rate. (Slerp between the two nearest source frames,
     used with fewer than 4 frames, keeps the angular velocity constant between source
     frames and jumps it at each: a 30 fps clip played at 60 fps then had all of each
     angular-velocity change in every other frame, and its shank accelerometers' 99th
