@@ -4,15 +4,15 @@
                                          [--model MODEL_DIR|bundled] [--views V]
 
 PVH (subject-centred 30^3 grid placed by the windowed coarse hull) + 3D CNN + IMU forward
-kinematics + both TSP LSTMs + the fusion layer, i.e. :meth:`estimator.streaming.LiveEstimator.step`,
+kinematics + both TSP LSTMs + the fusion layer, i.e. :meth:`totalcap.estimator.streaming.LiveEstimator.step`,
 at the default model sizes (``TrainingConfig`` defaults: CNN width 16 / hidden 512 on 30^3, TSP
 hidden 256 x 2 layers, fusion hidden 256) with random weights (the cost does not depend on them),
 or a trained model's sizes with ``--model`` (``bundled``: the shipped model, smaller than the
 defaults).
 
-Input: the default humanoid walking (``sim.motions.walking``), rendered by
-``sim.render.SilhouetteRenderer`` into the 8 cameras of ``sim.rig.default_rig()`` at 480x270,
-and its 13 clean IMU orientations (``sim.imu.ImuSimulator``, preset 'none') with the simulator's
+Input: the default humanoid walking (``totalcap.sim.studio.motions.walking``), rendered by
+``totalcap.sim.studio.render.SilhouetteRenderer`` into the 8 cameras of ``totalcap.sim.studio.rig.default_rig()`` at 480x270,
+and its 13 clean IMU orientations (``totalcap.sim.studio.imu.ImuSimulator``, preset 'none') with the simulator's
 calibration; the frames are rendered once, then streamed (cycled) through the estimator.
 
 Printed per stage: median ms/frame and frames/s of the wall clock and of this process's CPU time,
@@ -41,13 +41,13 @@ def capture(frames: int, cams, seed: int = 0):
     in the internal convention, the subject's skeleton and the ground-truth joints ``(T, 21, 3)``."""
     import mujoco
 
-    from estimator.inertial import calibration_from_vicon
-    from sim.humanoid import BodyShape, compile_humanoid
-    from sim.imu import ImuSimulator
-    from sim.motions import walking
-    from sim.playback import iter_playback
-    from sim.render import SilhouetteRenderer
-    from sim.tc import TC_JOINTS
+    from totalcap.estimator.inertial import calibration_from_vicon
+    from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
+    from totalcap.sim.studio.imu import ImuSimulator
+    from totalcap.sim.studio.motions import walking
+    from totalcap.sim.studio.playback import iter_playback
+    from totalcap.sim.studio.render import SilhouetteRenderer
+    from totalcap.sim.core.topology import TC_JOINTS
 
     hum = compile_humanoid(BodyShape())
     rng = np.random.default_rng(seed)
@@ -99,14 +99,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    from estimator import pvh as P
-    from estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
-    from estimator.model import TotalCaptureModel
-    from estimator.streaming import LiveEstimator
-    from estimator.temporal import TSP, TSPConfig, StreamingTSP
-    from estimator.train import TrainingConfig
-    from estimator.volumetric import VolumetricPoseNet
-    from sim.rig import default_rig
+    from totalcap.estimator import pvh as P
+    from totalcap.estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
+    from totalcap.estimator.model import TotalCaptureModel
+    from totalcap.estimator.streaming import LiveEstimator
+    from totalcap.estimator.temporal import TSP, TSPConfig, StreamingTSP
+    from totalcap.estimator.train import TrainingConfig
+    from totalcap.estimator.volumetric import VolumetricPoseNet
+    from totalcap.sim.studio.rig import default_rig
 
     cfg = TrainingConfig()
     ec = cfg.estimator

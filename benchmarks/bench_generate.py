@@ -21,13 +21,20 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
+import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.generate import GenerateConfig, _load_motion, _rig, plan_shards, run_shard, subject_shape  # noqa: E402
-from sim.humanoid import compile_humanoid  # noqa: E402
-from sim.playback import motion_to_qpos  # noqa: E402
+from totalcap.sim.studio.generate import (
+    GenerateConfig,
+    _load_motion,
+    _rig,
+    plan_shards,
+    run_shard,
+    subject_shape,
+)  # noqa: E402
+from totalcap.sim.studio.humanoid import compile_humanoid  # noqa: E402
+from totalcap.sim.studio.playback import motion_to_qpos  # noqa: E402
 
 
 def _default_motion(tmp: Path) -> str:

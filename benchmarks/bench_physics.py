@@ -2,8 +2,8 @@
 
 Both loops do the same per-frame work as ``totalcap generate`` minus the file writing:
 playback (kinematic: ``iter_playback``; physics: ``PhysicsPlayback``), the 8-camera
-silhouette render (``SilhouetteRenderer`` with ``sim.rig.default_rig()`` at the given
-resolution, default 480x270) and the clean IMU readout (``sim.imu.read_clean``), on the
+silhouette render (``SilhouetteRenderer`` with ``totalcap.sim.studio.rig.default_rig()`` at the given
+resolution, default 480x270) and the clean IMU readout (``totalcap.sim.studio.imu.read_clean``), on the
 same motion, in the same process. Prints both costs (ms per frame, median of ``--repeats``)
 and the ratio physics / kinematic (target <= 1.5).
 
@@ -13,7 +13,7 @@ and the ratio physics / kinematic (target <= 1.5).
 6 s from 2.5 s, and the real walks in ``../shared/data/bvh`` if present, whole): tracking error,
 fall, stance-foot skate, floor penetration, mean residual force (N and % of body weight), and the
 heel-strike peak ratios physics / kinematic of the foot and shank accelerometers over the
-reference's landings (:func:`sim.physics.heel_strike_ratios`, mean of the two sides), the number
+reference's landings (:func:`totalcap.sim.studio.physics.heel_strike_ratios`, mean of the two sides), the number
 of landings, the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes) and
 the frames with neither simulated foot on the floor (``airborne_frames``).
 ``--table --root-weight W`` plays with ``PhysicsConfig(root_weight=W)`` (0: the plain
@@ -27,7 +27,7 @@ compares them with a real Xsens tibia sensor); and the peaks outside every landi
 (:func:`outside_landings`: physics spikes, most of them at toe-offs on the mocap walks).
 ``--shapes`` prints the same figures on the other subject shapes (:func:`shapes_table`).
 ``--table --rates`` adds a table of the heel-strike ratios at output rates of 60-960 Hz
-(:func:`sim.physics.accelerometer_traces_at`: physics as the strap-down output of its substeps,
+(:func:`totalcap.sim.studio.physics.accelerometer_traces_at`: physics as the strap-down output of its substeps,
 kinematic playback as that of the C² spline through its frames); ``--substeps N`` plays with
 ``PhysicsConfig(substeps=N)`` (the default is 48 at 60 fps; 16: the timestep of the controller,
 960 Hz), to see which figures depend on it.
@@ -41,19 +41,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
+import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 import numpy as np  # noqa: E402
 
 
 def _motion(path, skel, frames):
-    from sim.retarget import prepare_motion
+    from totalcap.sim.studio.retarget import prepare_motion
 
     if path:
-        from sim.bvh import read_bvh
+        from totalcap.sim.formats.bvh import read_bvh
 
         m, _ = prepare_motion(read_bvh(path), skel)
     else:
-        from sim.motions.walking import walking
+        from totalcap.sim.studio.motions.walking import walking
 
         m = walking(skel, np.random.default_rng(0), seconds=frames / 60.0 + 3.0)
         m = m.slice(m.num_frames - frames, m.num_frames)     # past the T-pose hold: walking
@@ -61,7 +61,7 @@ def _motion(path, skel, frames):
 
 
 def _loop(frames_iter, renderer, hum):
-    from sim.imu import read_clean
+    from totalcap.sim.studio.imu import read_clean
 
     t0 = time.perf_counter()
     n = 0
@@ -84,18 +84,23 @@ RATES = (60.0, 120.0, 240.0, 480.0, 960.0)
 
 def table(landings: bool = False, root_weight: float | None = None, rates: bool = False,
           substeps: int | None = None) -> None:
-    from sim.humanoid import compile_humanoid
-    from sim.motions import library
-    from sim.physics import (PhysicsConfig, PhysicsTrackingError, accelerometer_traces_at, landing_windows,
-                             reference_landings)
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.motions import library
+    from totalcap.sim.studio.physics import (
+        PhysicsConfig,
+        PhysicsTrackingError,
+        accelerometer_traces_at,
+        landing_windows,
+        reference_landings,
+    )
 
     skel = compile_humanoid().skeleton
     walks = {n: m.slice(150, 510) for n, m in library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()}
     data = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh"
     for name in REAL_WALKS:
         if (data / name).is_file():
-            from sim.bvh import read_bvh
-            from sim.retarget import prepare_motion
+            from totalcap.sim.formats.bvh import read_bvh
+            from totalcap.sim.studio.retarget import prepare_motion
 
             walks[name[:-4]] = prepare_motion(read_bvh(data / name), skel)[0]
     print("| walk | frames | tracking_error_mm | fell | foot_skate_mm | ground_penetration_max_mm | "
@@ -152,13 +157,13 @@ def table(landings: bool = False, root_weight: float | None = None, rates: bool 
 def shapes_table(substeps: int | None = None) -> None:
     """The issue's figures on other subject shapes: the fast walk (walking3 of seed 7, 8 s, on each
     shape's own skeleton, for tall_slim, heavy_male and petite_slim) and the real walks retargeted
-    onto every shape of :data:`sim.humanoid.SUBJECT_SHAPES` (what the slow tests
+    onto every shape of :data:`totalcap.sim.studio.humanoid.SUBJECT_SHAPES` (what the slow tests
     ``-k "fast_walk or other_shapes"`` assert)."""
-    from sim.bvh import read_bvh
-    from sim.humanoid import SUBJECT_SHAPES, compile_humanoid
-    from sim.motions import library
-    from sim.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces
-    from sim.retarget import prepare_motion
+    from totalcap.sim.formats.bvh import read_bvh
+    from totalcap.sim.studio.humanoid import SUBJECT_SHAPES, compile_humanoid
+    from totalcap.sim.studio.motions import library
+    from totalcap.sim.studio.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces
+    from totalcap.sim.studio.retarget import prepare_motion
 
     cfg = PhysicsConfig(**({} if substeps is None else {"substeps": substeps}))
     data = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh"
@@ -185,7 +190,7 @@ def _issue_cells(r: dict, kin: np.ndarray, phys: np.ndarray, pb) -> str:
     """The table cells both tables share, from the summary ``r`` and the :data:`SENSORS` traces:
     tracking, fell, skate, penetration, residual (N and % weight), heel strike foot / shank (mean
     of the two sides), landings, extra touchdowns."""
-    from sim.physics import heel_strike_ratios
+    from totalcap.sim.studio.physics import heel_strike_ratios
 
     hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))
     return (f"{r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | {r['foot_skate_mm']:.1f} | "
@@ -251,11 +256,11 @@ def main(argv=None) -> int:
     if a.table:
         table(a.landings, a.root_weight, a.rates, a.substeps)
         return 0
-    from sim.humanoid import compile_humanoid
-    from sim.physics import PhysicsPlayback
-    from sim.playback import iter_playback
-    from sim.render import SilhouetteRenderer
-    from sim.rig import default_rig
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.physics import PhysicsPlayback
+    from totalcap.sim.studio.playback import iter_playback
+    from totalcap.sim.studio.render import SilhouetteRenderer
+    from totalcap.sim.studio.rig import default_rig
 
     w, h = (int(x) for x in a.resolution.lower().split("x"))
     rig = default_rig(w, h)

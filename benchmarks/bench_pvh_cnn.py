@@ -26,15 +26,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from estimator import pvh as P  # noqa: E402
-from estimator.volumetric import VisualEstimator, VolumetricPoseNet, load_model  # noqa: E402
+from totalcap.estimator import pvh as P  # noqa: E402
+from totalcap.estimator.volumetric import VisualEstimator, VolumetricPoseNet, load_model  # noqa: E402
 
 
 def person_mattes(cams, center=(0.3, -0.2, 0.0)) -> np.ndarray:
     import cv2
 
-    from sim.skeleton import forward_kinematics
-    from sim.tc import default_skeleton
+    from totalcap.sim.core.skeleton import forward_kinematics
+    from totalcap.sim.core.topology import default_skeleton
 
     sk = default_skeleton(1.75)
     J = sk.num_joints
@@ -78,14 +78,14 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, help="symmetric views averaged per volume (1, 2, 4, 8)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    from sim.rig import default_rig
+    from totalcap.sim.studio.rig import default_rig
 
     cams = default_rig(480, 270)[:args.cams]
     views = 1
     if not args.model:
         model = VolumetricPoseNet(args.n).eval()
     elif args.model == "bundled" or "cnn" in torch.load(_model_file(args.model), map_location="cpu", weights_only=False):
-        from estimator.model import TotalCaptureModel
+        from totalcap.estimator.model import TotalCaptureModel
 
         whole = TotalCaptureModel.load(args.model)
         model, views = whole.cnn.eval(), whole.config.cnn_views

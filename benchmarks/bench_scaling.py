@@ -2,7 +2,7 @@
 
 For each worker count N: a local Ray instance with N CPUs (loopback, no dashboard; its start is
 timed apart), then the same shards (subjects × procedural sequences, capped at --max-frames)
-run through :class:`sim.engines.RayEngine` into a temporary folder. frames/s = frames written /
+run through :class:`totalcap.sim.studio.engines.RayEngine` into a temporary folder. frames/s = frames written /
 wall time of the run (per-shard set-up: model compile, GL context, worker imports included).
 ``--engine local`` measures the local process pool instead.
 
@@ -24,9 +24,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
-from sim.engines import LocalEngine, RayEngine, import_ray  # noqa: E402
-from sim.generate import GenerateConfig, plan_shards  # noqa: E402
+import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
+from totalcap.sim.studio.engines import LocalEngine, RayEngine, import_ray  # noqa: E402
+from totalcap.sim.studio.generate import GenerateConfig, plan_shards  # noqa: E402
 
 
 def _run(engine, cfg, shards) -> tuple[float, int]:

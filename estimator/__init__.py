@@ -1,4 +1,4 @@
 """totalcap.estimator — the Total Capture estimator (PVH → 3D CNN, IMU → FK, TSP LSTMs, fusion)."""
-import sim as _sim  # noqa: F401  (sets the headless rendering default)
+from totalcap import sim as _sim  # noqa: F401  (sets the headless rendering default)
 
 __version__ = _sim.__version__

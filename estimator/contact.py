@@ -15,7 +15,7 @@ identity): the ankle ``ankle_height`` above the floor, the toe tip ``toe`` ahead
 the heel ``heel`` behind it, along the skeleton's forward direction (``left × up``, left
 being the LeftUpLeg − RightUpLeg offset). :func:`foot_model` takes all three as
 anthropometric fractions of the stature (ankle 0.039 H, toe tip 0.120 H, Winter's foot
-length 0.152 H: :data:`sim.tc.DEFAULT_PROPORTIONS`), the stature from the subject's
+length 0.152 H: :data:`totalcap.sim.core.topology.DEFAULT_PROPORTIONS`), the stature from the subject's
 skeleton. (Measuring the ankle height on the calibration frames instead was tried: the
 first second of a recording is not always a flat stance, and it did worse.) The floor is
 flat and horizontal; one that is not (stairs, a ramp) needs ``EstimatorConfig.floor_contact =
@@ -24,7 +24,7 @@ mocap hovers up to a few centimetres) the prior is wrong by that much; the soft 
 (the README's figures).
 
 Units and frames: metres, Z-up internal world, rotation matrices on column vectors;
-joints in :data:`sim.tc.TC_JOINTS` order.
+joints in :data:`totalcap.sim.core.topology.TC_JOINTS` order.
 """
 from __future__ import annotations
 
@@ -32,13 +32,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.tc import DEFAULT_PROPORTIONS, TC_JOINTS
+from totalcap.sim.core.topology import DEFAULT_PROPORTIONS, TC_JOINTS
 
 FEET = (TC_JOINTS.index("LeftFoot"), TC_JOINTS.index("RightFoot"))
 FOOT_LENGTH = 0.152
 """Foot length as a fraction of stature (Winter 2009, Fig. 4.1); the heel is the part behind the ankle."""
 HEAD_ABOVE_ANKLE = 1.0 - DEFAULT_PROPORTIONS["head_top"] - DEFAULT_PROPORTIONS["ankle_height"]
-"""Head joint above the ankle joint in the rest pose, fraction of stature (sim.tc.default_skeleton)."""
+"""Head joint above the ankle joint in the rest pose, fraction of stature (totalcap.sim.core.topology.default_skeleton)."""
 
 
 @dataclass(frozen=True)

@@ -11,18 +11,18 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.errors import UserError
-from sim.tc import TC_JOINTS, TC_JOINTS16, TEST_SEQUENCES
+from totalcap.sim.core.errors import UserError
+from totalcap.sim.core.topology import TC_JOINTS, TC_JOINTS16, TEST_SEQUENCES
 
-from .metrics import ROWS, format_table, joint_errors
-from .model import SequenceOutput, TotalCaptureModel, run_sequence, save_json
+from totalcap.estimator.metrics import ROWS, format_table, joint_errors
+from totalcap.estimator.model import SequenceOutput, TotalCaptureModel, run_sequence, save_json
 
 METRICS = {"mpjpe_mm": (TC_JOINTS, False), "mpjpe16_mm": (TC_JOINTS16, False), "mpjpe_rel_mm": (TC_JOINTS, True)}
 
 
 def select_sequences(root, split: str = "test", subjects=None):
     """SequenceRefs of ``root``: ``split='test'`` (walking2, freestyle3, acting3 of every subject) or ``'all'``."""
-    from sim.formats.totalcapture import discover
+    from totalcap.sim.formats.totalcapture import discover
 
     refs = discover(root)
     if not refs:
@@ -56,7 +56,7 @@ def parse_cameras(spec: str | None, available: list[str]) -> list[str] | None:
 
 
 def summarize(outputs: list[SequenceOutput]) -> dict:
-    """The JSON document of :mod:`estimator.evaluate` from per-sequence outputs."""
+    """The JSON document of :mod:`totalcap.estimator.evaluate` from per-sequence outputs."""
     doc: dict = {}
     total_frames = 0
     for mkey, (joints, rel) in METRICS.items():
@@ -94,15 +94,15 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
     """Run the model on the split of ``root`` (one dataset root or a list of them) and return the
     JSON document (see the module docstring).
 
-    Streams are cleaned and aligned on loading (:func:`sim.formats.totalcapture.load_sequence`
+    Streams are cleaned and aligned on loading (:func:`totalcap.sim.formats.totalcapture.load_sequence`
     with ``clean=True``): ``align='auto'`` measures the IMU lag against the ground truth,
     ``'start'`` / ``'end'`` align the first / last frames. What was found per sequence is
     logged and stored under ``sequences[key]['streams']``. ``floor_contact`` overrides the model's
     ``EstimatorConfig.floor_contact`` (None: keep it).
     """
-    from sim.formats.totalcapture import load_sequence
+    from totalcap.sim.formats.totalcapture import load_sequence
 
-    from .pvh import PVHCache
+    from totalcap.estimator.pvh import PVHCache
 
     if not isinstance(model, TotalCaptureModel):
         model = TotalCaptureModel.load(model)
@@ -111,7 +111,7 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
     if floor_contact is not None and floor_contact != model.config.floor_contact:
         model = replace(model, config=replace(model.config, floor_contact=bool(floor_contact)))
     if views is not None and views != model.config.cnn_views:
-        from .volumetric import VIEWS
+        from totalcap.estimator.volumetric import VIEWS
 
         if views not in VIEWS:
             raise UserError(f"--views must be one of {', '.join(map(str, VIEWS))}, got {views}")

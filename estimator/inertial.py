@@ -1,6 +1,6 @@
 """The inertial branch: IMU calibration, bone orientations and forward kinematics.
 
-Frames and conventions (:mod:`sim.conventions`): metres, seconds, radians, Z-up
+Frames and conventions (:mod:`totalcap.sim.core.conventions`): metres, seconds, radians, Z-up
 internal world, quaternions **w x y z**, rotation matrices on column vectors.
 
 Calibration relation (FORMATS.md), in the files' Vicon Y-up frame::
@@ -31,7 +31,7 @@ found, in this order:
    bones move during them: joint least squares over ψ and the 13 mounts;
 3. the sensors themselves: the **knee hinge**. The knee flexes about the thigh's
    lateral axis, swinging the shank backward (towards the thigh's −X, both legs;
-   see :mod:`sim.joint_limits`), and tibial twist does not move the shank's long
+   see :mod:`totalcap.sim.studio.joint_limits`), and tibial twist does not move the shank's long
    axis; so ψ is the heading that makes the summed shank direction seen from the
    thigh point backward (:func:`heading_from_knees`). Any motion with some knee
    flexion (walking, acting, range of motion) fixes ψ, the flexion sign resolving
@@ -61,9 +61,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim import conventions as cv
-from sim.skeleton import Skeleton, forward_kinematics, local_from_global
-from sim.tc import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.skeleton import Skeleton, forward_kinematics, local_from_global
+from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
 
 INTERPOLATED_CHAINS: tuple[tuple[str, str], ...] = (("Hips", "Spine3"), ("Spine3", "Head"))
 """(ancestor, descendant) bone pairs: joints strictly between them are slerped."""
@@ -238,7 +238,7 @@ def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
     Returns:
         ``positions (T, J, 3)`` metres and ``global_quat (T, J, 4)`` w x y z for every joint of
         ``skeleton`` (local rotations ``G_parentᵀ G_child`` fed to
-        :func:`sim.skeleton.forward_kinematics`).
+        :func:`totalcap.sim.core.skeleton.forward_kinematics`).
     """
     if isinstance(bone_quat_by_sensor, dict):
         items = bone_quat_by_sensor.items()
@@ -568,7 +568,7 @@ def joint_errors(pred: np.ndarray, gt: np.ndarray, root: str = "Hips") -> dict:
 
 def _subject_skeleton(seq, calib: slice, bone_lengths: str, height: float):
     """(skeleton, source) by ``bone_lengths``: 'auto' | 'gt' | 'bvh' | 'default'."""
-    from sim.tc import default_skeleton
+    from totalcap.sim.core.topology import default_skeleton
 
     has_gt = getattr(seq, "gt_pos", None) is not None and getattr(seq, "gt_ori", None) is not None
     if bone_lengths in ("auto", "gt") and has_gt:
@@ -577,7 +577,7 @@ def _subject_skeleton(seq, calib: slice, bone_lengths: str, height: float):
         raise ValueError("bone_lengths='gt' but the sequence has no ground truth")
     bvh = getattr(seq, "bvh_path", None)
     if bone_lengths in ("auto", "bvh") and bvh:
-        from sim.bvh import read_bvh
+        from totalcap.sim.formats.bvh import read_bvh
 
         sk = read_bvh(bvh).skeleton
         return sk.subset([n for n in TC_JOINTS]), f"skeleton BVH {bvh}"
@@ -593,7 +593,7 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
     """Run the inertial branch on a dataset :class:`Sequence` (synthetic or real, same code).
 
     Args:
-        seq: from ``sim.formats.totalcapture.load_sequence`` (reads ``imu.quat/valid/acc``,
+        seq: from ``totalcap.sim.formats.totalcapture.load_sequence`` (reads ``imu.quat/valid/acc``,
             ``calib_ref``, ``calib_bone``, ``gt_pos``, ``gt_ori``, ``bvh_path``, ``fps``).
         root: ``'gt'`` (ground-truth Hips, for root-relative evaluation), ``None`` (origin), a
             ``(T, 3)`` external trajectory in metres, Z up (e.g. the visual branch's PVH root), or
@@ -602,7 +602,7 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
             (estimated from the first ``calib_seconds``; ground-truth bones of those frames are used
             when the sequence has them, else ``pose``) or ``'auto'`` (files when present).
         bone_lengths: ``'gt'`` (measured on the calibration frames), ``'bvh'``, ``'default'``
-            (``sim.tc.default_skeleton(height)``) or ``'auto'`` (the first available of these).
+            (``totalcap.sim.core.topology.default_skeleton(height)``) or ``'auto'`` (the first available of these).
         heading: ψ (radians) if known, for pose calibration.
         facing: for pose calibration without ground truth, the subject's heading during the pose
             (radians about Z, 0 = facing +X; see :func:`calibrate_from_pose`).

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.tc import SEEN_SUBJECTS, SEQUENCE_TYPE_SHORT, TC_JOINTS, TC_JOINTS16
+from totalcap.sim.core.topology import SEEN_SUBJECTS, SEQUENCE_TYPE_SHORT, TC_JOINTS, TC_JOINTS16
 
 ROWS = ("pvh", "pvh_tsp", "imu", "imu_tsp", "fused_mean", "fused_dl")
 ROW_TITLES = {"pvh": "3D PVH", "pvh_tsp": "3D PVH-TSP", "imu": "Solved IMU", "imu_tsp": "Solved IMU-TSP",

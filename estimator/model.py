@@ -5,7 +5,7 @@ the fusion layer with the configuration they were trained with; the inertial
 branch (calibration + forward kinematics) has no learned weights.
 
 :func:`run_sequence` gives every row of the paper's table for one dataset
-:class:`~sim.formats.totalcapture.Sequence` (synthetic or real, the same code):
+:class:`~totalcap.sim.formats.totalcapture.Sequence` (synthetic or real, the same code):
 
 * ``pvh``: mattes -> subject-centred PVH -> CNN (averaged over ``EstimatorConfig.cnn_views``
   symmetric views of the volume) -> 21 joints (world, metres, Z up);
@@ -13,7 +13,7 @@ branch (calibration + forward kinematics) has no learned weights.
   at the visual branch's root (the IMUs give no position);
 * ``pvh_tsp``, ``imu_tsp``: each refined by its causal LSTM;
 * ``fused_mean``, ``fused_dl``: the two TSP outputs fused; Fused-DL then put on the floor
-  where a foot is down (:mod:`estimator.contact`, ``EstimatorConfig.floor_contact``).
+  where a foot is down (:mod:`totalcap.estimator.contact`, ``EstimatorConfig.floor_contact``).
 
 A modality the sequence lacks is None; frames where a modality is unusable (no hull,
 every IMU sample lost) are NaN in that row and flagged, and the fused rows fall back
@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim.errors import UserError, atomic_path
-from sim.tc import TC_JOINTS, TC_SENSORS
+from totalcap.sim.core.errors import UserError, atomic_path
+from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
 
-from .fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
-from .temporal import TSP, TSPConfig, apply_tsp
-from .volumetric import VolumetricPoseNet
+from totalcap.estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
+from totalcap.estimator.temporal import TSP, TSPConfig, apply_tsp
+from totalcap.estimator.volumetric import VolumetricPoseNet
 
 BUNDLED_DIR = Path(__file__).resolve().parent.parent / "humanoid_models" / "bundled"
 MODEL_FILE = "model.pt"
@@ -46,15 +46,15 @@ class EstimatorConfig:
 
     Attributes:
         grid_n, grid_size: the CNN's subject-centred grid (voxels per edge, metres).
-        min_views, drop_worst: PVH settings (see :class:`estimator.pvh.PVHConfig`).
+        min_views, drop_worst: PVH settings (see :class:`totalcap.estimator.pvh.PVHConfig`).
         calibration: the inertial branch's calibration source ('auto': the files when
             present, else estimated from the calibration pose at the start).
         calib_seconds: length of that calibration pose.
         floor_contact: put Fused-DL's skeleton on the floor where a foot is down
-            (:mod:`estimator.contact`; needs the inertial foot orientations).
+            (:mod:`totalcap.estimator.contact`; needs the inertial foot orientations).
         floor_z: the floor's height in the world (the generator and TotalCapture's Vicon frame: 0).
         cnn_views: symmetric views of each PVH volume the CNN's answers are averaged over
-            (:class:`estimator.volumetric.SymmetricViews`: 1, 2, 4 or 8).
+            (:class:`totalcap.estimator.volumetric.SymmetricViews`: 1, 2, 4 or 8).
     """
 
     grid_n: int = 30
@@ -165,8 +165,8 @@ class SequenceOutput:
 
 def visual_joints(model: TotalCaptureModel, seq, cameras=None, cache=None, progress=False) -> np.ndarray | None:
     """The visual branch over a whole sequence: ``(T, 21, 3)`` metres, NaN where no hull; None without mattes."""
-    from .pvh import PVHConfig
-    from .volumetric import predict, sequence_volumes
+    from totalcap.estimator.pvh import PVHConfig
+    from totalcap.estimator.volumetric import predict, sequence_volumes
 
     if model.cnn is None or not seq.matte_paths or not seq.cameras:
         return None
@@ -191,7 +191,7 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
     imu_ok = None
     foot_rot = foot = None
     if seq.imu is not None:
-        from .inertial import estimate_sequence
+        from totalcap.estimator.inertial import estimate_sequence
 
         if vis is not None and vis_ok.any():
             root = _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok)
@@ -209,9 +209,9 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
         imu = res.joints
         imu_ok = ~res.lost.all(axis=1)
         if model.config.floor_contact and res.skeleton is not None:
-            from sim import conventions as cv
+            from totalcap.sim.core import conventions as cv
 
-            from .contact import FEET, foot_model
+            from totalcap.estimator.contact import FEET, foot_model
 
             calib = slice(0, max(1, int(round(model.config.calib_seconds * float(getattr(seq, "fps", 60.0) or 60.0)))))
             gt_calib = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[calib]
@@ -244,7 +244,7 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
         if model.fusion is not None:
             rows["fused_dl"] = apply_fusion(model.fusion, rows["pvh_tsp"], rows["imu_tsp"], vis_ok, imu_ok)
             if foot is not None:
-                from .contact import apply_floor_contact
+                from totalcap.estimator.contact import apply_floor_contact
 
                 rot = np.where(imu_ok[:, None, None, None], foot_rot, np.nan)
                 rows["fused_dl"] = apply_floor_contact(rows["fused_dl"], rot, foot)
@@ -255,6 +255,6 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
 
 
 def save_json(path, obj) -> None:
-    from sim.errors import atomic_write_text
+    from totalcap.sim.core.errors import atomic_write_text
 
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")

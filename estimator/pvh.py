@@ -1,7 +1,7 @@
 """Probabilistic visual hull (PVH): voxel occupancy from the soft mattes of calibrated cameras.
 
-Conventions: world points are **metres, internal Z-up frame** (``sim.conventions``);
-cameras are :class:`sim.camera.Camera` (``p_cam = R p_world + t``, OpenCV axes, one
+Conventions: world points are **metres, internal Z-up frame** (``totalcap.sim.core.conventions``);
+cameras are :class:`totalcap.sim.core.camera.Camera` (``p_cam = R p_world + t``, OpenCV axes, one
 radial term); mattes are ``(B, C, H, W)`` with ``u`` the column and ``v`` the row,
 value = foreground probability (``uint8`` 0..255 or float 0..1).
 
@@ -66,8 +66,8 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
-from sim.camera import Camera
-from sim.errors import atomic_path
+from totalcap.sim.core.camera import Camera
+from totalcap.sim.core.errors import atomic_path
 
 
 # ---------------------------------------------------------------------------
@@ -119,7 +119,7 @@ class CameraArray:
     def project(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World points ``(B, N, 3)`` (metres, Z up) -> pixels ``(B, C, N, 2)`` (u, v) and depth ``(B, C, N)``.
 
-        Same maths as :meth:`sim.camera.Camera.project`; points behind a camera
+        Same maths as :meth:`totalcap.sim.core.camera.Camera.project`; points behind a camera
         (``z <= 0``) get NaN pixels.
         """
         pc = torch.einsum("cij,bnj->bcni", self.R, points) + self.t[None, :, None, :]

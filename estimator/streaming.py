@@ -1,17 +1,17 @@
 """The whole Total Capture estimator live: one frame of mattes + one IMU sample in, every row out.
 
-:class:`LiveEstimator` is :func:`estimator.model.run_sequence` made causal, for a
+:class:`LiveEstimator` is :func:`totalcap.estimator.model.run_sequence` made causal, for a
 capture running now (each output uses only the current and earlier frames):
 
-* visual: mattes ``(C, H, W)`` -> :meth:`estimator.volumetric.VisualEstimator.step`
+* visual: mattes ``(C, H, W)`` -> :meth:`totalcap.estimator.volumetric.VisualEstimator.step`
   (subject-centred grid, PVH, CNN) -> ``pvh`` (21, 3); the PVH volume is rounded to
-  uint8 first, as the training and :func:`~estimator.model.visual_joints` volumes are;
+  uint8 first, as the training and :func:`~totalcap.estimator.model.visual_joints` volumes are;
 * inertial: one IMU sample ``(13, 4)`` w x y z (sensor -> Xsens global) -> bone rotations
   with the calibration ``R_bone = R_ref R_imu R_ibᵀ`` -> forward kinematics with the
   subject's skeleton, the root placed at the visual estimate's Hips -> ``imu``;
-* ``pvh_tsp``, ``imu_tsp``: each branch's :class:`~estimator.temporal.StreamingTSP`;
+* ``pvh_tsp``, ``imu_tsp``: each branch's :class:`~totalcap.estimator.temporal.StreamingTSP`;
 * ``fused_mean``, ``fused_dl``: the fusion of the two TSP outputs with the frame's flags; Fused-DL
-  put on the floor where a foot is down (:mod:`estimator.contact`, with ``foot``).
+  put on the floor where a foot is down (:mod:`totalcap.estimator.contact`, with ``foot``).
 
 Causality is the only difference from the batch run, and it shows in three places
 (each a choice a live system cannot avoid; everything else equals ``run_sequence``
@@ -29,7 +29,7 @@ to float rounding, tested):
    window (it falls back to the whole region otherwise).
 
 Units and frames: metres, Z-up internal world, quaternions w x y z, joints in
-:data:`sim.tc.TC_JOINTS` order.
+:data:`totalcap.sim.core.topology.TC_JOINTS` order.
 """
 from __future__ import annotations
 
@@ -38,13 +38,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from sim.skeleton import Skeleton
-from sim.tc import SENSOR_BONE, TC_JOINTS, TC_SENSORS
+from totalcap.sim.core.skeleton import Skeleton
+from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS
 
-from .fusion import apply_fusion, fuse_mean
-from .metrics import ROWS as ROW_NAMES
-from .model import SequenceOutput, TotalCaptureModel
-from .temporal import StreamingTSP
+from totalcap.estimator.fusion import apply_fusion, fuse_mean
+from totalcap.estimator.metrics import ROWS as ROW_NAMES
+from totalcap.estimator.model import SequenceOutput, TotalCaptureModel
+from totalcap.estimator.temporal import StreamingTSP
 
 _HIPS = TC_JOINTS.index("Hips")
 
@@ -57,7 +57,7 @@ class LiveFrame:
         rows: row name -> ``(21, 3)`` metres (NaN where the modality is unusable this frame), or
             None when the estimator lacks that row (no CNN, no TSP, no fusion layer, no IMU).
         vis_ok, imu_ok: whether this frame's visual / inertial estimate is usable.
-        grid: the PVH grid placed this frame (:class:`estimator.pvh.Grid`) or None.
+        grid: the PVH grid placed this frame (:class:`totalcap.estimator.pvh.Grid`) or None.
         root_source: where the IMU skeleton's root came from this frame.
     """
 
@@ -78,28 +78,28 @@ def _tsp_row(tsp, last_ok: np.ndarray | None, ok: bool, like: np.ndarray) -> np.
 
 
 class LiveEstimator:
-    """Causal, frame-by-frame :func:`~estimator.model.run_sequence` (see the module docstring).
+    """Causal, frame-by-frame :func:`~totalcap.estimator.model.run_sequence` (see the module docstring).
 
     Args:
-        model: a :class:`~estimator.model.TotalCaptureModel` (any part may be None: the rows it
+        model: a :class:`~totalcap.estimator.model.TotalCaptureModel` (any part may be None: the rows it
             feeds are then None).
         cams: the cameras of the mattes' channels, in order (internal frame), or None for no
             visual branch.
         skeleton: the subject's skeleton (metres), containing the 21 Vicon joints, or None for no
             inertial branch.
         q_ref, q_ib: ``(13, 4)`` w x y z IMU calibration in the internal convention
-            (:func:`estimator.inertial.bone_rotations`), sensors in ``sensors`` order.
-        sensors: the order of the IMU samples' rows (default :data:`sim.tc.TC_SENSORS`).
+            (:func:`totalcap.estimator.inertial.bone_rotations`), sensors in ``sensors`` order.
+        sensors: the order of the IMU samples' rows (default :data:`totalcap.sim.core.topology.TC_SENSORS`).
         device: where the visual branch computes.
-        foot: the subject's :class:`~estimator.contact.FootModel` for the floor contact of Fused-DL
+        foot: the subject's :class:`~totalcap.estimator.contact.FootModel` for the floor contact of Fused-DL
             (None: none; :meth:`for_sequence` makes one when ``model.config.floor_contact``).
     """
 
     def __init__(self, model: TotalCaptureModel, cams=None, skeleton: Skeleton | None = None,
                  q_ref: np.ndarray | None = None, q_ib: np.ndarray | None = None, *,
                  sensors: tuple[str, ...] = TC_SENSORS, device: str = "cpu", foot=None):
-        from .pvh import PVHConfig
-        from .volumetric import VisualEstimator
+        from totalcap.estimator.pvh import PVHConfig
+        from totalcap.estimator.volumetric import VisualEstimator
 
         self.model = model
         c = model.config
@@ -140,14 +140,14 @@ class LiveEstimator:
     def _imu_joints(self, sample: np.ndarray, valid, root: np.ndarray) -> tuple[np.ndarray, bool]:
         """One IMU sample -> ``(21, 3)`` joints at ``root`` and whether any sensor is fresh.
 
-        :func:`estimator.inertial.solve_pose` for one frame: the same bone rule
-        (:func:`~estimator.inertial.global_rotations`) and the project's FK in its torch form
-        (:func:`sim.skeleton.forward_kinematics_torch`, float64), whose per-joint steps cost a
+        :func:`totalcap.estimator.inertial.solve_pose` for one frame: the same bone rule
+        (:func:`~totalcap.estimator.inertial.global_rotations`) and the project's FK in its torch form
+        (:func:`totalcap.sim.core.skeleton.forward_kinematics_torch`, float64), whose per-joint steps cost a
         few microseconds against the numpy form's tens for a single frame."""
-        from sim import conventions as cv
-        from sim.skeleton import forward_kinematics_torch
+        from totalcap.sim.core import conventions as cv
+        from totalcap.sim.core.skeleton import forward_kinematics_torch
 
-        from .inertial import bone_rotations, global_rotations
+        from totalcap.estimator.inertial import bone_rotations, global_rotations
 
         q = np.asarray(sample, float).reshape(len(self.sensors), 4)
         norm = np.linalg.norm(q, axis=-1)
@@ -184,7 +184,7 @@ class LiveEstimator:
                 overriding the visual root.
 
         Returns:
-            :class:`LiveFrame` (rows as in :func:`~estimator.model.run_sequence`).
+            :class:`LiveFrame` (rows as in :func:`~totalcap.estimator.model.run_sequence`).
         """
         rows: dict = {k: None for k in ROW_NAMES}
         grid = None
@@ -233,7 +233,7 @@ class LiveEstimator:
             if self.model.fusion is not None:
                 rows["fused_dl"] = apply_fusion(self.model.fusion, v, i, vo, io)[0]
                 if self.foot is not None and imu_ok and self._foot_rot is not None:
-                    from .contact import apply_floor_contact
+                    from totalcap.estimator.contact import apply_floor_contact
 
                     rows["fused_dl"] = apply_floor_contact(rows["fused_dl"][None], self._foot_rot[None], self.foot)[0]
         self.frames += 1
@@ -242,15 +242,15 @@ class LiveEstimator:
     # ------------------------------------------------------------------
     @classmethod
     def for_sequence(cls, model: TotalCaptureModel, seq, cameras=None, device: str = "cpu") -> "LiveEstimator":
-        """Set up for a dataset :class:`~sim.formats.totalcapture.Sequence` as
-        :func:`~estimator.model.run_sequence` would: the cameras with a matte video (``cameras``:
+        """Set up for a dataset :class:`~totalcap.sim.formats.totalcapture.Sequence` as
+        :func:`~totalcap.estimator.model.run_sequence` would: the cameras with a matte video (``cameras``:
         names to keep), the IMU calibration of ``model.config.calibration`` (files, or estimated
         from the calibration pose at the start) and the subject's skeleton (ground truth of the
         calibration frames, the BVH, or the default). The calibration step may look at the whole
         recording (the knee-hinge heading); the frames are then processed causally."""
         import warnings
 
-        from .inertial import _subject_skeleton, estimate_sequence
+        from totalcap.estimator.inertial import _subject_skeleton, estimate_sequence
 
         cams = [c for c in (seq.cameras or []) if c.name in seq.matte_paths
                 and (cameras is None or c.name in set(cameras))] if seq.matte_paths else []
@@ -265,7 +265,7 @@ class LiveEstimator:
             skel, _ = _subject_skeleton(seq, calib, "auto", 1.75)
             q_ref, q_ib = res.q_ref, res.q_ib
             if c.floor_contact:
-                from .contact import foot_model
+                from totalcap.estimator.contact import foot_model
 
                 foot = foot_model(skel, None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[calib],
                                   floor_z=c.floor_z)
@@ -274,8 +274,8 @@ class LiveEstimator:
 
 def run_live(model: TotalCaptureModel, seq, *, cameras=None, device: str = "cpu") -> SequenceOutput:
     """Stream a whole dataset sequence through :class:`LiveEstimator` frame by frame and collect
-    the rows like :func:`~estimator.model.run_sequence` (``rows[name] (T, 21, 3)`` metres)."""
-    from sim.formats.totalcapture import iter_mattes
+    the rows like :func:`~totalcap.estimator.model.run_sequence` (``rows[name] (T, 21, 3)`` metres)."""
+    from totalcap.sim.formats.totalcapture import iter_mattes
 
     live = LiveEstimator.for_sequence(model, seq, cameras, device)
     T = seq.num_frames

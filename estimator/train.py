@@ -32,13 +32,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sim.errors import UserError, atomic_path, atomic_write_text
-from sim.tc import SEEN_SUBJECTS, TC_JOINTS, TRAIN_SEQUENCES
+from totalcap.sim.core.errors import UserError, atomic_path, atomic_write_text
+from totalcap.sim.core.topology import SEEN_SUBJECTS, TC_JOINTS, TRAIN_SEQUENCES
 
-from .fusion import FusionConfig, FusionLayer
-from .model import EstimatorConfig, TotalCaptureModel, _hold_fill, visual_joints
-from .temporal import TSP, TSPConfig, apply_tsp, windows
-from .volumetric import VolumetricPoseNet, augment, floor_local
+from totalcap.estimator.fusion import FusionConfig, FusionLayer
+from totalcap.estimator.model import EstimatorConfig, TotalCaptureModel, _hold_fill, visual_joints
+from totalcap.estimator.temporal import TSP, TSPConfig, apply_tsp, windows
+from totalcap.estimator.volumetric import VolumetricPoseNet, augment, floor_local
 
 CHECKPOINT = "checkpoint.pt"
 STAGES = ("cnn", "tsp_vis", "tsp_imu", "fusion", "done")
@@ -181,9 +181,9 @@ def _device(name: str) -> torch.device:
 def training_sequences(roots, cfg: TrainingConfig):
     """``[(root, SequenceRef)]`` of the training split in every root (sorted, then the
     first ``train_fraction`` of them by a seeded shuffle)."""
-    from sim.formats.totalcapture import discover
+    from totalcap.sim.formats.totalcapture import discover
 
-    from sim.tc import TEST_SEQUENCES
+    from totalcap.sim.core.topology import TEST_SEQUENCES
 
     subj = {s.lower() for s in cfg.subjects}
     seqs = {s.lower() for s in cfg.sequences}
@@ -210,7 +210,7 @@ def training_sequences(roots, cfg: TrainingConfig):
 
 
 def _load(root, ref):
-    from sim.formats.totalcapture import load_sequence
+    from totalcap.sim.formats.totalcapture import load_sequence
 
     return load_sequence(root, ref.subject, ref.seq, align="auto", clean=True)
 
@@ -311,8 +311,8 @@ class Trainer:
 # The stages
 # ---------------------------------------------------------------------------
 def _cnn_stage(tr: Trainer, refs, init: VolumetricPoseNet | None = None) -> VolumetricPoseNet:
-    from .pvh import PVHCache, PVHConfig
-    from .volumetric import sequence_volumes
+    from totalcap.estimator.pvh import PVHCache, PVHConfig
+    from totalcap.estimator.volumetric import sequence_volumes
 
     cfg, ec = tr.cfg, tr.cfg.estimator
     pcfg = PVHConfig(min_views=ec.min_views, drop_worst=ec.drop_worst)
@@ -364,8 +364,8 @@ def _cnn_stage(tr: Trainer, refs, init: VolumetricPoseNet | None = None) -> Volu
 
 def branch_estimates(model: TotalCaptureModel, refs, progress=False):
     """Per training sequence: (vis (T,21,3), vis_ok, imu (T,21,3) or None, imu_ok, gt)."""
-    from .inertial import estimate_sequence
-    from .pvh import PVHCache
+    from totalcap.estimator.inertial import estimate_sequence
+    from totalcap.estimator.pvh import PVHCache
     import warnings
 
     out = []

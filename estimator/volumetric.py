@@ -2,15 +2,15 @@
 
 Frames and units
 ----------------
-* Input: a subject-centred cubic PVH ``(B, n, n, n)`` (see :mod:`estimator.pvh`),
+* Input: a subject-centred cubic PVH ``(B, n, n, n)`` (see :mod:`totalcap.estimator.pvh`),
   indexed ``[ix, iy, iz]`` along the world X, Y, Z axes, occupancy in [0, 1]
   (uint8 volumes are divided by 255).
 * Output: joints ``(B, J, 3)`` in **grid-local coordinates** ``(p - center) / size``
-  (the cube is [-0.5, 0.5]^3), ``J = 21`` in :data:`sim.tc.TC_JOINTS` order.
-  :meth:`estimator.pvh.Grid.to_world` maps them back to metres, world Z-up.
+  (the cube is [-0.5, 0.5]^3), ``J = 21`` in :data:`totalcap.sim.core.topology.TC_JOINTS` order.
+  :meth:`totalcap.estimator.pvh.Grid.to_world` maps them back to metres, world Z-up.
   The volume does not depend on the rig, so one net serves any number of cameras.
 
-Training (:func:`train_cnn`, and :mod:`estimator.train` for the whole estimator)
+Training (:func:`train_cnn`, and :mod:`totalcap.estimator.train` for the whole estimator)
 ---------------------------------------------------------------------------------
 MSE on the grid-local targets. The optimiser is **Adam** by default (``optimizer="sgd"``
 gives the paper's SGD with momentum): on the small, CPU-sized training sets of this
@@ -36,15 +36,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sim.camera import Camera
-from sim.errors import atomic_path
-from sim.tc import TC_JOINTS
+from totalcap.sim.core.camera import Camera
+from totalcap.sim.core.errors import atomic_path
+from totalcap.sim.core.topology import TC_JOINTS
 
-from . import pvh as P
+from totalcap.estimator import pvh as P
 
 
 GRID_MARGIN = 0.1
-"""Metres of the subject-centred grid below the floor (see :func:`estimator.pvh.place_grids`)."""
+"""Metres of the subject-centred grid below the floor (see :func:`totalcap.estimator.pvh.place_grids`)."""
 
 
 def floor_local(size: float, margin: float = GRID_MARGIN) -> float:
@@ -477,18 +477,18 @@ def sequence_volumes(seq, *, n: int = 30, size: float = 2.4, cameras: Sequence[s
     """Subject-centred PVH volumes of every frame of a loaded sequence.
 
     Args:
-        seq: a ``sim.formats.totalcapture.Sequence`` (``.cameras``, ``.matte_paths``).
+        seq: a ``totalcap.sim.formats.totalcapture.Sequence`` (``.cameras``, ``.matte_paths``).
         n, size: the cubic grid (voxels per edge, metres).
         cameras: names of the cameras to use (all when None): the 4/6/8 camera ablation.
         cfg, coarse_voxel: PVH settings and the voxel of the placement hull (metres).
-        floor, margin: vertical placement (see :func:`estimator.pvh.place_grids`).
-        cache: a :class:`estimator.pvh.PVHCache`; the key is the digest of the matte
+        floor, margin: vertical placement (see :func:`totalcap.estimator.pvh.place_grids`).
+        cache: a :class:`totalcap.estimator.pvh.PVHCache`; the key is the digest of the matte
             videos and ``calibration.cal`` plus every parameter above.
     Returns:
         ``volumes (T, n, n, n) uint8`` and ``centers (T, 3)`` metres (NaN rows where no
         hull was found; their volumes are 0).
     """
-    from sim.formats.totalcapture import iter_mattes
+    from totalcap.sim.formats.totalcapture import iter_mattes
 
     cams = [c for c in (seq.cameras or []) if c.name in seq.matte_paths
             and (cameras is None or c.name in set(cameras))]
@@ -553,11 +553,11 @@ def build_samples(root, subjects: Sequence[str] | None = None, sequences: Sequen
                   progress: bool = False) -> VolumeSamples:
     """(volume, target, grid) samples of a dataset root (TotalCapture layout), via the reader.
 
-    ``subjects`` / ``sequences`` filter :func:`sim.formats.totalcapture.discover` (all when
+    ``subjects`` / ``sequences`` filter :func:`totalcap.sim.formats.totalcapture.discover` (all when
     None); every ``stride``-th frame is kept; frames without a hull or with NaN ground
     truth are dropped. Volumes are cached under ``cache_dir`` (default ``root/.pvh_cache``).
     """
-    from sim.formats.totalcapture import discover, load_sequence
+    from totalcap.sim.formats.totalcapture import discover, load_sequence
 
     cache = P.PVHCache(Path(cache_dir) if cache_dir else Path(root) / ".pvh_cache")
     subj = None if subjects is None else {s.lower() for s in subjects}
@@ -595,10 +595,10 @@ class VisualEstimator:
         cams: the cameras of the mattes' channels, in order (any number, any rig).
         size: the grid's edge in metres (as in training).
         cfg: PVH settings (as in training); ``coarse_voxel`` the placement hull's voxel;
-            ``floor``, ``margin``: vertical placement (see :func:`estimator.pvh.place_grids`).
+            ``floor``, ``margin``: vertical placement (see :func:`totalcap.estimator.pvh.place_grids`).
         device: where to compute.
         quantize: round the PVH to uint8 steps (1/255) before the CNN, as the training
-            volumes are (:func:`sequence_volumes`, :class:`estimator.pvh.PVHCache`): then a
+            volumes are (:func:`sequence_volumes`, :class:`totalcap.estimator.pvh.PVHCache`): then a
             stream gives the batch run's numbers to float rounding (off: up to ~0.02 mm apart).
         views: symmetric views averaged (:class:`SymmetricViews`; 1 = the net alone).
 

@@ -2,10 +2,10 @@
 
 The real side: the two gait recordings of ``../shared/data/imu`` (one Xsens MTw on the pelvis and one
 on the right tibia of one subject, 100 Hz, MT Manager exports, read by
-:func:`sim.formats.xsens.read_xsens_export`). The simulated side: the walks of
+:func:`totalcap.sim.formats.xsens.read_xsens_export`). The simulated side: the walks of
 ``scripts/landing_kinematics.py`` (the procedural library's walking1-3, seed 0, 6 s from 2.5 s, and
 the real walks in ``../shared/data/bvh`` if present) played kinematically on the default humanoid
-(:func:`sim.playback.iter_playback`, the generator's default mode), the clean accelerometers of the
+(:func:`totalcap.sim.studio.playback.iter_playback`, the generator's default mode), the clean accelerometers of the
 Pelvis sensor and of both shank sensors (``L_LowLeg``, ``R_LowLeg``) at the motion's 60 Hz, without
 the noise model. Printed per recording: the median, 90th and 99th percentile and the largest
 ``|acc|`` (m/s², specific force, so 9.8 at rest).
@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
+import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 
 REAL = {"Pelvis": "xsens_mtmanager_pelvis_100hz.txt", "shank": "xsens_mtmanager_tibia_r_100hz.txt"}
 
@@ -45,8 +45,8 @@ def stats(x: np.ndarray) -> str:
 def main(argv=None) -> int:
     from landing_kinematics import walks
 
-    from sim.humanoid import compile_humanoid
-    from sim.playback import iter_playback
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.playback import iter_playback
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--motion", nargs="+", default=None,
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     data = ROOT.parent / "shared" / "data" / "imu"
     for sensor, name in REAL.items():
         if (data / name).is_file():
-            from sim.formats.xsens import read_xsens_export
+            from totalcap.sim.formats.xsens import read_xsens_export
 
             rec = read_xsens_export(data / name)
             print(f"| real Xsens MTw, {name} | {sensor} | {rec.fps:.0f} | {stats(np.linalg.norm(rec.acc, axis=1))} |")

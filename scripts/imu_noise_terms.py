@@ -2,16 +2,16 @@
 
     python scripts/imu_noise_terms.py [--seconds 15] [--scales 0 1 3] [--out docs/imu_noise_terms.png]
 
-For each unseen subject (the generator's S4 and S5 shapes, :func:`sim.generate.subject_shape`)
+For each unseen subject (the generator's S4 and S5 shapes, :func:`totalcap.sim.studio.generate.subject_shape`)
 and one motion per sequence type (the procedural library's ``walking2``, ``freestyle3``,
-``acting3`` when :mod:`sim.motions` provides them, else the BVH clips in ``../shared/data/bvh``),
-the motion is played on the MuJoCo humanoid and read by :class:`sim.imu.ImuSimulator` exactly
+``acting3`` when :mod:`totalcap.sim.studio.motions` provides them, else the BVH clips in ``../shared/data/bvh``),
+the motion is played on the MuJoCo humanoid and read by :class:`totalcap.sim.studio.imu.ImuSimulator` exactly
 as the generator does (ground truth = MuJoCo body frames), without rendering. The inertial
-branch (:func:`estimator.inertial.estimate_sequence`, ground-truth root, calibration from
+branch (:func:`totalcap.estimator.inertial.estimate_sequence`, ground-truth root, calibration from
 the ground truth of the first second, skeleton from the same frames) then gives the
 root-relative MPJPE over the 21 joints.
 
-Each term of :class:`sim.imu.ImuErrorModel` is switched on alone, on top of the 'none' preset,
+Each term of :class:`totalcap.sim.studio.imu.ImuErrorModel` is switched on alone, on top of the 'none' preset,
 at ``scale`` times its 'xsens' value; the curve at scale 0 is the noise-free floor (the
 unsensored-bone rule). The full 'xsens' and 'harsh' presets are printed as well, with three
 calibrations: the simulator's files (only meaningful for motions that start with the T-pose
@@ -57,33 +57,33 @@ def terms():
 
 def motions_for(skel, seconds, seed):
     """{sequence type: Motion} on ``skel``: the procedural test sequences (walking2, freestyle3,
-    acting3) if :mod:`sim.motions` provides them, else BVH clips retargeted onto ``skel``."""
+    acting3) if :mod:`totalcap.sim.studio.motions` provides them, else BVH clips retargeted onto ``skel``."""
     names = {"walking": "walking2", "freestyle": "freestyle3", "acting": "acting3"}
     try:
-        from sim.motions import library
+        from totalcap.sim.studio.motions import library
 
         lib = library(seed, seconds, skel, names=list(names.values()))
         return {k: lib[n] for k, n in names.items() if n in lib}, "procedural library"
     except ImportError:
         pass
-    from sim.bvh import read_bvh
-    from sim.retarget import prepare_motion
+    from totalcap.sim.formats.bvh import read_bvh
+    from totalcap.sim.studio.retarget import prepare_motion
 
     clips = {"walking": "bandai_walk_normal_001.bvh", "acting": "bandai_punch_normal_001.bvh",
              "freestyle": "bandai_respond_normal_001.bvh"}
     out = {kind: prepare_motion(read_bvh(BVH / f), skel)[0] for kind, f in clips.items() if (BVH / f).is_file()}
     if not out:
-        raise SystemExit("no motions: sim.motions.library is not available and ../shared/data/bvh is absent")
-    return out, "BVH clips (sim.motions.library not available; they do not start with the T-pose)"
+        raise SystemExit("no motions: totalcap.sim.studio.motions.library is not available and ../shared/data/bvh is absent")
+    return out, "BVH clips (totalcap.sim.studio.motions.library not available; they do not start with the T-pose)"
 
 
 def simulate(hum, motion, em, seed):
     """One sequence as the generator would write it, in memory (a Sequence-like namespace)."""
-    from estimator.inertial import calibration_from_vicon
-    from sim.formats.totalcapture import ImuData
-    from sim.imu import ImuSimulator
-    from sim.playback import iter_playback
-    from sim.tc import TC_JOINTS
+    from totalcap.estimator.inertial import calibration_from_vicon
+    from totalcap.sim.formats.totalcapture import ImuData
+    from totalcap.sim.studio.imu import ImuSimulator
+    from totalcap.sim.studio.playback import iter_playback
+    from totalcap.sim.core.topology import TC_JOINTS
 
     sim = ImuSimulator(hum, em, np.random.default_rng(seed))
     body = np.array([hum.body_ids[j] for j in TC_JOINTS])
@@ -99,7 +99,7 @@ def simulate(hum, motion, em, seed):
 
 
 def mpjpe(seq, **kw) -> float:
-    from estimator.inertial import estimate_sequence
+    from totalcap.estimator.inertial import estimate_sequence
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -122,10 +122,10 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sim.errors import atomic_path
-    from sim.generate import GenerateConfig, subject_shape
-    from sim.humanoid import compile_humanoid
-    from sim.imu import IMU_PRESETS
+    from totalcap.sim.core.errors import atomic_path
+    from totalcap.sim.studio.generate import GenerateConfig, subject_shape
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.imu import IMU_PRESETS
 
     X = IMU_PRESETS["xsens"]
     base = IMU_PRESETS["none"]
@@ -197,8 +197,8 @@ def mpjpe_user(seq):
     """A user's recording: no ground-truth orientations, no calibration files; T-pose calibration with
     the knee-hinge heading, facing the ground truth's initial heading (the world's frame is
     otherwise arbitrary), and the subject's skeleton measured on the first second."""
-    from estimator.inertial import skeleton_from_frames
-    from sim import conventions as cv
+    from totalcap.estimator.inertial import skeleton_from_frames
+    from totalcap.sim.core import conventions as cv
 
     skel = skeleton_from_frames(seq.gt_pos[:60], seq.gt_ori[:60])
     R = cv.quat_to_mat(seq.gt_ori[0, 0])

@@ -2,10 +2,10 @@
 
 For each walk (the procedural library's walking1-3, seed 0, 6 s from 2.5 s, and the real walks in
 ``../shared/data/bvh`` if present, as in ``benchmarks/bench_physics.py --table``) the reference is
-re-grounded as the physics playback does (:func:`sim.physics.reference_floor_shift`; its stance
-feet are not planted, :func:`sim.physics.plant_stance_feet`: this is the reference as given) and each
+re-grounded as the physics playback does (:func:`totalcap.sim.studio.physics.reference_floor_shift`; its stance
+feet are not planted, :func:`totalcap.sim.studio.physics.plant_stance_feet`: this is the reference as given) and each
 landing is found in it: the lowest point of a foot's geoms comes within 5 mm of the floor after
-at least 6 frames above (:func:`sim.physics.touchdowns`). Per landing, at 60 Hz finite differences:
+at least 6 frames above (:func:`totalcap.sim.studio.physics.touchdowns`). Per landing, at 60 Hz finite differences:
 
 * ``v_td``: the ankle's (foot body origin's) speed at the touch-down frame, m/s;
 * ``a_before``: the ankle's largest |acceleration| in the 5 frames before it, m/s² (terminal swing);
@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
+import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 
 REAL_WALKS = ("bandai_walk_normal_001.bvh", "cmu_131_01_start_walk_stop.bvh")
 TOUCH_M = 0.005
@@ -42,8 +42,8 @@ TOUCH_M = 0.005
 def walks(paths):
     """``{name: Motion}`` on the default humanoid's skeleton: ``paths`` ('procedural' for walking1-3,
     or BVH files), default the procedural walks and the real walks that are present."""
-    from sim.humanoid import compile_humanoid
-    from sim.motions import library
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.motions import library
 
     skel = compile_humanoid().skeleton
     if not paths:
@@ -55,8 +55,8 @@ def walks(paths):
             out.update({n: m.slice(150, 510) for n, m in       # 6 s from 2.5 s, as bench_physics.py --table
                         library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()})
             continue
-        from sim.bvh import read_bvh
-        from sim.retarget import prepare_motion
+        from totalcap.sim.formats.bvh import read_bvh
+        from totalcap.sim.studio.retarget import prepare_motion
 
         out[Path(p).stem] = prepare_motion(read_bvh(p), skel)[0]
     return out
@@ -66,9 +66,9 @@ def landings(motion) -> dict:
     """Per-landing arrays ``v_td, a_before, a_after, knee, reach`` of ``motion`` (see the module docstring)."""
     import mujoco
 
-    from sim.humanoid import compile_humanoid
-    from sim.physics import reference_floor_shift, touchdowns
-    from sim.playback import geom_lowest_z, kinematic_trajectory
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.physics import reference_floor_shift, touchdowns
+    from totalcap.sim.studio.playback import geom_lowest_z, kinematic_trajectory
 
     h = compile_humanoid()
     m = h.model

@@ -1,8 +1,8 @@
 """Real vs simulated Xsens noise at rest -> docs/imu_rest_real_vs_sim.png (and a table on stdout).
 
 For each real MT Manager export in ``shared/data/imu`` the stillest window is found
-(:func:`sim.formats.xsens.still_segment`: lowest gyro variance, accelerometer variance when
-the file has no gyro), its noise measured (:func:`sim.formats.xsens.rest_noise`:
+(:func:`totalcap.sim.formats.xsens.still_segment`: lowest gyro variance, accelerometer variance when
+the file has no gyro), its noise measured (:func:`totalcap.sim.formats.xsens.rest_noise`:
 first-difference std per axis, gravity magnitude), and a sensor at rest is simulated at the
 file's rate with the ``xsens`` preset (MTw Awinda) — and, for the older 50 Hz unit, also with
 an MTx-class gyro density (0.05 °/s/√Hz) — through the same estimator.
@@ -21,9 +21,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.errors import atomic_path  # noqa: E402
-from sim.formats.xsens import read_xsens_export, rest_noise, still_segment  # noqa: E402
-from sim.imu import IMU_PRESETS, simulate_rest  # noqa: E402
+from totalcap.sim.core.errors import atomic_path  # noqa: E402
+from totalcap.sim.formats.xsens import read_xsens_export, rest_noise, still_segment  # noqa: E402
+from totalcap.sim.studio.imu import IMU_PRESETS, simulate_rest  # noqa: E402
 
 FILES = (("xsens_mtmanager_pelvis_100hz.txt", 1.0), ("xsens_mtmanager_tibia_r_100hz.txt", 1.0),
          ("xsens_quat_acc_gyr_mag_50hz.txt", 0.5))

@@ -4,7 +4,7 @@ the 'default' matte noise.
 
     python scripts/render_mattes_figure.py [--out docs] [--width 640 --height 360] [--seed 0]
 
-The frame is taken ~2 s into the procedural 'walking1' motion when :mod:`sim.motions` provides
+The frame is taken ~2 s into the procedural 'walking1' motion when :mod:`totalcap.sim.studio.motions` provides
 it, else the humanoid is posed mid-stride by hand. Deterministic for a given seed.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sim  # noqa: E402,F401  - first: headless GL before MuJoCo loads
+import totalcap.sim  # noqa: E402,F401  - first: headless GL before MuJoCo loads
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
@@ -23,24 +23,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.errors import atomic_path  # noqa: E402
-from sim.humanoid import compile_humanoid  # noqa: E402
-from sim.render import MATTE_PRESETS, MatteNoiser, SilhouetteRenderer  # noqa: E402
-from sim.rig import default_rig  # noqa: E402
+from totalcap.sim.core.errors import atomic_path  # noqa: E402
+from totalcap.sim.studio.humanoid import compile_humanoid  # noqa: E402
+from totalcap.sim.studio.render import MATTE_PRESETS, MatteNoiser, SilhouetteRenderer  # noqa: E402
+from totalcap.sim.studio.rig import default_rig  # noqa: E402
 
 
 def _frame(hum, seed: int) -> mujoco.MjData:
     """A walking frame of the humanoid (data after mj_forward)."""
     d = mujoco.MjData(hum.model)
     try:
-        from sim.motions import library
-        from sim.playback import motion_to_qpos
+        from totalcap.sim.studio.motions import library
+        from totalcap.sim.studio.playback import motion_to_qpos
         motion = library(seed, 4.0, hum.skeleton)["walking1"]
         qpos = motion_to_qpos(hum, motion)
         d.qpos[:] = qpos[min(120, len(qpos) - 1)]
     except Exception as e:  # noqa: BLE001 - the motion library is optional for this figure
         print(f"(no procedural motion: {e}; posing by hand)")
-        from sim.conventions import rotvec_to_quat
+        from totalcap.sim.core.conventions import rotvec_to_quat
         mujoco.mj_resetData(hum.model, d)
         pose = {"LeftUpLeg": [0, -0.35, 0], "RightUpLeg": [0, 0.3, 0], "RightLeg": [0, 0.5, 0],
                 "LeftArm": [-1.2, 0.3, 0.0], "RightArm": [1.2, -0.3, 0.0], "LeftForeArm": [0, 0, 0.4],
@@ -56,7 +56,7 @@ def _frame(hum, seed: int) -> mujoco.MjData:
 
 def _feet(hum, d) -> np.ndarray:
     try:
-        from sim.playback import foot_points
+        from totalcap.sim.studio.playback import foot_points
         return foot_points(hum, d)
     except Exception:  # noqa: BLE001
         return np.array([d.xpos[hum.body_ids[n]] for n in ("LeftFoot", "RightFoot")])

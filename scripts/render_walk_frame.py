@@ -3,14 +3,14 @@
     python scripts/render_walk_frame.py [--bvh FILE.bvh | --procedural] [--cam cam1] [--frame N] [--out PNG]
 
 The motion is a BVH walk (default: the CMU "start walk stop" clip in ``../shared/data/bvh``
-when present) read with :func:`sim.bvh.read_bvh`, retargeted onto the default humanoid
-with :func:`sim.retarget.prepare_motion` (60 fps, grounded) and moved horizontally so
+when present) read with :func:`totalcap.sim.formats.bvh.read_bvh`, retargeted onto the default humanoid
+with :func:`totalcap.sim.studio.retarget.prepare_motion` (60 fps, grounded) and moved horizontally so
 that its mean root position is over the capture volume's centre. By default the
 frame is the one with the longest stride along the direction of travel while walking
 upright, and the camera the one seeing the walk most from the side. Without a BVH
-file (or with ``--procedural``) the procedural gait :func:`sim.motions.walking` is used (seed 0). The image is a regular RGB
+file (or with ``--procedural``) the procedural gait :func:`totalcap.sim.studio.motions.walking` is used (seed 0). The image is a regular RGB
 render (``mujoco.Renderer``) through the MuJoCo camera of the default 8-camera rig
-(:func:`sim.rig.default_rig`; radial distortion is not rendered), IMU sites shown.
+(:func:`totalcap.sim.studio.rig.default_rig`; radial distortion is not rendered), IMU sites shown.
 """
 from __future__ import annotations
 
@@ -28,12 +28,12 @@ def walking_motion(bvh: Path | None, skeleton):
     import numpy as np
 
     if bvh is not None:
-        from sim.bvh import read_bvh
-        from sim.retarget import prepare_motion
+        from totalcap.sim.formats.bvh import read_bvh
+        from totalcap.sim.studio.retarget import prepare_motion
 
         motion, _ = prepare_motion(read_bvh(bvh), skeleton)
     else:
-        from sim.motions.walking import walking
+        from totalcap.sim.studio.motions.walking import walking
 
         motion = walking(skeleton, np.random.default_rng(0), seconds=10.0)
     shift = np.array([*motion.root_pos[:, :2].mean(0), 0.0])
@@ -43,7 +43,7 @@ def walking_motion(bvh: Path | None, skeleton):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bvh", type=Path, default=DEFAULT_BVH if DEFAULT_BVH.is_file() else None)
-    ap.add_argument("--procedural", action="store_true", help="use sim.motions.walking even if a BVH is there")
+    ap.add_argument("--procedural", action="store_true", help="use totalcap.sim.studio.motions.walking even if a BVH is there")
     ap.add_argument("--cam", default=None, help="rig camera (default: the one seeing the walk most from the side)")
     ap.add_argument("--frame", type=int, default=None, help="frame at 60 fps (default: the longest stride)")
     ap.add_argument("--width", type=int, default=960)
@@ -53,14 +53,14 @@ def main(argv=None) -> int:
     if args.procedural:
         args.bvh = None
 
-    import sim  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is imported)
+    import totalcap.sim  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is imported)
     import cv2
     import mujoco
 
-    from sim.errors import atomic_path
-    from sim.humanoid import IMU_SITE_GROUP, compile_humanoid
-    from sim.playback import iter_playback
-    from sim.rig import default_rig
+    from totalcap.sim.core.errors import atomic_path
+    from totalcap.sim.studio.humanoid import IMU_SITE_GROUP, compile_humanoid
+    from totalcap.sim.studio.playback import iter_playback
+    from totalcap.sim.studio.rig import default_rig
 
     import numpy as np
 
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     with atomic_path(args.out, suffix=".png") as tmp:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
             raise RuntimeError(f"could not write {tmp}")
-    src = args.bvh.name if args.bvh else "sim.motions.walking"
+    src = args.bvh.name if args.bvh else "totalcap.sim.studio.motions.walking"
     print(f"wrote {args.out} ({src}, frame {frame}, {args.cam}, {args.width}x{args.height})")
     return 0
 

@@ -21,11 +21,11 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=int, default=31, help="moving-average length, frames (31 = 0.5 s at 60 Hz)")
     ap.add_argument("--rows", default="pvh_tsp,imu_tsp,fused_dl")
     args = ap.parse_args(argv)
-    import sim  # noqa: F401  (rendering defaults)
-    from estimator.evaluate import select_sequences
-    from estimator.model import TotalCaptureModel, run_sequence
-    from estimator.pvh import PVHCache
-    from sim.formats.totalcapture import load_sequence
+    import totalcap.sim  # noqa: F401  (rendering defaults)
+    from totalcap.estimator.evaluate import select_sequences
+    from totalcap.estimator.model import TotalCaptureModel, run_sequence
+    from totalcap.estimator.pvh import PVHCache
+    from totalcap.sim.formats.totalcapture import load_sequence
 
     model = TotalCaptureModel.load(args.model)
     root = Path(args.data)

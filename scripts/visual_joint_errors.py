@@ -33,11 +33,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
 
-    from estimator.model import TotalCaptureModel
-    from estimator.pvh import Grid, PVHCache, PVHConfig
-    from estimator.volumetric import predict, sequence_volumes
-    from sim.formats.totalcapture import load_sequence
-    from sim.tc import TC_JOINTS
+    from totalcap.estimator.model import TotalCaptureModel
+    from totalcap.estimator.pvh import Grid, PVHCache, PVHConfig
+    from totalcap.estimator.volumetric import predict, sequence_volumes
+    from totalcap.sim.formats.totalcapture import load_sequence
+    from totalcap.sim.core.topology import TC_JOINTS
 
     m = TotalCaptureModel.load(a.model)
     c = m.config

@@ -1,6 +1,6 @@
 """totalcap.sim — the simulated studio: skeletons, BVH, the humanoid, IMUs, cameras, datasets.
 
-Conventions are in :mod:`sim.conventions` (metres, seconds, radians, Z up,
+Conventions are in :mod:`totalcap.sim.core.conventions` (metres, seconds, radians, Z up,
 quaternions w x y z, column-vector rotations). ``sim`` never imports ``estimator``.
 """
 import os as _os

@@ -1,5 +1,5 @@
 """Test set-up: import ``sim`` first so MuJoCo picks the headless EGL backend (MUJOCO_GL default)."""
-import sim  # noqa: F401
+import totalcap.sim  # noqa: F401
 
 import torch
 

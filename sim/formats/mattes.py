@@ -31,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import FormatError, atomic_path
+from totalcap.sim.core.errors import FormatError, atomic_path
 
 FOURCC = "FFV1"
 

@@ -17,8 +17,8 @@ The file conventions (FORMATS.md) are converted **here and nowhere else**:
   returns the file's rotations (w x y z, Vicon frame); :func:`load_sequence` converts them to
   the internal frame (``R_ref_int = YUP_TO_ZUP @ R_ref``, ``R_ib_int = YUP_TO_ZUP @ R_ib``) so
   that ``R_bone_int = R_ref_int @ R_imu @ R_ib_int.T`` gives :attr:`Sequence.gt_ori`.
-* ``calibration.cal``: :func:`sim.camera.read_calibration` (cameras in the internal frame).
-* Matte videos: :mod:`sim.formats.mattes`.
+* ``calibration.cal``: :func:`totalcap.sim.core.camera.read_calibration` (cameras in the internal frame).
+* Matte videos: :mod:`totalcap.sim.formats.mattes`.
 
 Writers stream (one frame at a time, memory flat), write under a temporary name and rename
 onto the final name when closed; leaving a ``with`` block by an exception removes the
@@ -34,11 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import conventions as cv
-from ..camera import Camera, read_calibration
-from ..errors import FormatError, atomic_path
-from ..tc import TC_JOINTS, TC_SENSORS
-from .mattes import MatteReader, StreamWriter
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.camera import Camera, read_calibration
+from totalcap.sim.core.errors import FormatError, atomic_path
+from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
+from totalcap.sim.formats.mattes import MatteReader, StreamWriter
 
 QUAT_ORDERS = ("xyzw", "wxyz")
 DEFAULT_QUAT_ORDER = "xyzw"
@@ -58,7 +58,7 @@ _Q_Y2Z = cv.mat_to_quat(cv.YUP_TO_ZUP)  # w x y z of the Y-up -> Z-up rotation
 # ---------------------------------------------------------------------------
 def vicon_to_internal_quat(q: np.ndarray) -> np.ndarray:
     """Rotations ``(..., 4)`` w x y z in the Vicon Y-up frame -> the internal Z-up frame
-    (conjugation by :data:`~sim.conventions.YUP_TO_ZUP`; rest = identity in both)."""
+    (conjugation by :data:`~totalcap.sim.core.conventions.YUP_TO_ZUP`; rest = identity in both)."""
     return cv.quat_mul(cv.quat_mul(_Q_Y2Z, q), cv.quat_conj(_Q_Y2Z))
 
 
@@ -124,7 +124,7 @@ class GroundTruthWriter(_Stream):
 
     :meth:`write` takes one frame in the **internal** conventions: ``pos (21, 3)`` metres
     Z up and ``quat (21, 4)`` w x y z global rotations (rest = identity), joints in
-    :data:`sim.tc.TC_JOINTS` order; they are written in inches / the Vicon Y-up frame with
+    :data:`totalcap.sim.core.topology.TC_JOINTS` order; they are written in inches / the Vicon Y-up frame with
     the quaternion order ``quat_order``.
     """
 
@@ -217,7 +217,7 @@ def _read_gt(path: Path, width: int, what: str) -> np.ndarray:
 
 def read_gt_pos(path: str | os.PathLike) -> np.ndarray:
     """``gt_skel_gbl_pos.txt`` -> joint positions ``(T, 21, 3)``, **metres, internal Z-up**,
-    joints in :data:`sim.tc.TC_JOINTS` order (the header's names decide the columns)."""
+    joints in :data:`totalcap.sim.core.topology.TC_JOINTS` order (the header's names decide the columns)."""
     p = _read_gt(Path(path), 3, "position")
     return cv.yup_to_zup_points(p * cv.INCH)
 
@@ -245,7 +245,7 @@ class ImuData:
     """An IMU stream of one sequence.
 
     Attributes:
-        names: sensor names, in :data:`sim.tc.TC_SENSORS` order when the file has those.
+        names: sensor names, in :data:`totalcap.sim.core.topology.TC_SENSORS` order when the file has those.
         quat: ``(T, S, 4)`` w x y z, sensor -> Xsens global (Z up).
         acc: ``(T, S, 3)`` m/s², sensor frame, gravity included.
         gyro: ``(T, S, 3)`` rad/s sensor frame, or None (``*_Xsens.sensors``).
@@ -278,7 +278,7 @@ class SensorsWriter(_Stream):
         variant: ``'aux'`` (13 values: quat w x y z, acc, gyro, mag) or ``'xsens'`` (7: quat, acc).
         num_frames: frames to be written (the header's ``N``); :meth:`close` checks it.
             ``None`` writes a padded placeholder and fills it in on close.
-        names: the sensor names, default :data:`sim.tc.TC_SENSORS`.
+        names: the sensor names, default :data:`totalcap.sim.core.topology.TC_SENSORS`.
 
     :meth:`write` takes ``quat (S, 4)`` w x y z, ``acc (S, 3)``, ``gyro (S, 3)``, ``mag (S, 3)``
     (gyro/mag only for ``'aux'``); NaN values are written as ``nan`` (a lost sample).
@@ -344,7 +344,7 @@ def read_sensors(path: str | os.PathLike) -> ImuData:
 
     Layout: ``S<TAB>N``; per frame a line with the 1-based frame index, then ``S`` lines
     ``Name<TAB>values`` (values separated by tabs or spaces). Sensors are reordered to
-    :data:`sim.tc.TC_SENSORS` when the file has exactly those names (any case).
+    :data:`totalcap.sim.core.topology.TC_SENSORS` when the file has exactly those names (any case).
     """
     path = Path(path)
     try:
@@ -439,7 +439,7 @@ def write_imu_calibration(path, quat: np.ndarray, names: tuple[str, ...] = TC_SE
 
 def read_imu_calibration(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray]:
     """Read an IMU calibration file -> ``(names, quat (S, 4) w x y z)`` as in the file (Vicon
-    frame), reordered to :data:`sim.tc.TC_SENSORS` when the file has those sensors."""
+    frame), reordered to :data:`totalcap.sim.core.topology.TC_SENSORS` when the file has those sensors."""
     path = Path(path)
     try:
         lines = [(i + 1, l) for i, l in enumerate(path.read_text().splitlines()) if l.strip()]
@@ -679,9 +679,9 @@ def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order
             ``j + lag`` is ground-truth frame ``j`` under ``'start'``); negative = leads.
         load_mattes: also decode all matte videos into :attr:`Sequence.mattes`.
         clean: repair and flag the IMU stream's start-up glitches and outliers
-            (:func:`sim.formats.streams.clean_imu`); ``align='auto'`` measures the IMU lag
+            (:func:`totalcap.sim.preprocess.streams.clean_imu`); ``align='auto'`` measures the IMU lag
             against the ground truth (± ``max_lag`` frames). What was found is in
-            :attr:`Sequence.streams` (a :class:`sim.formats.streams.StreamReport`).
+            :attr:`Sequence.streams` (a :class:`totalcap.sim.preprocess.streams.StreamReport`).
 
     Missing files leave their fields None; a malformed file raises :class:`FormatError`.
     """
@@ -737,7 +737,7 @@ def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order
     T = 0
     streams = None
     if lengths:
-        from .streams import CleanParams, prepare_streams
+        from totalcap.sim.preprocess.streams import CleanParams, prepare_streams
 
         al, imu_clean, streams = prepare_streams(lengths, imu=imu, gt_ori=gt_ori, gt_pos=gt_pos, rule=align,
                                                  lag=int(lag_frames), clean=clean, max_lag=max_lag, fps=fps,

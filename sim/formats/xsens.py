@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import conventions as cv
-from ..errors import FormatError
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.errors import FormatError
 
 _RATE = re.compile(r"(?:update|sample|output)\s*rate\s*:\s*([0-9.]+)\s*hz", re.I)
 _QUAT_NAMES = (("Quat_w", "Quat_x", "Quat_y", "Quat_z"), ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3"))

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from sim import conventions as cv
-from sim.bvh import write_bvh
-from sim.motion import Motion
-from sim.tc import default_skeleton
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.formats.bvh import write_bvh
+from totalcap.sim.core.motion import Motion
+from totalcap.sim.core.topology import default_skeleton
 
 
 def _sway_motion(seed: int, seconds: float, name: str) -> Motion:
@@ -34,7 +34,7 @@ def _sway_motion(seed: int, seconds: float, name: str) -> Motion:
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
     """1 subject × (walking1 = train, walking2 = test), 80 frames each, 160×90 mattes, xsens + default noise."""
-    from sim.generate import GenerateConfig, generate
+    from totalcap.sim.studio.generate import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("tiny")
     mot = root / "motions"

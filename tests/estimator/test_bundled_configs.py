@@ -4,8 +4,8 @@ from pathlib import Path
 
 import torch
 
-from estimator.model import BUNDLED_DIR
-from estimator.train import load_config
+from totalcap.estimator.model import BUNDLED_DIR
+from totalcap.estimator.train import load_config
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 STEPS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json", "finetune_config_4.json")

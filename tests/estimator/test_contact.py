@@ -1,4 +1,4 @@
-"""Floor contact of the fused skeleton (estimator.contact): analytic cases and the pipeline.
+"""Floor contact of the fused skeleton (totalcap.estimator.contact): analytic cases and the pipeline.
 
 Oracles: the default skeleton's rest pose (feet flat, ankles ``0.039 H`` above z = 0, facing +X),
 hand-computed toe / heel heights of a pitched foot, and the batch run with the contact off.
@@ -8,11 +8,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from estimator.contact import (FEET, FootModel, apply_floor_contact, floor_shift, foot_model, lowest_foot_point,
-                               rest_forward, stature)
-from sim import conventions as cv
-from sim.skeleton import Skeleton
-from sim.tc import DEFAULT_PROPORTIONS, TC_JOINTS, default_skeleton
+from totalcap.estimator.contact import (
+    FEET,
+    FootModel,
+    apply_floor_contact,
+    floor_shift,
+    foot_model,
+    lowest_foot_point,
+    rest_forward,
+    stature,
+)
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.skeleton import Skeleton
+from totalcap.sim.core.topology import DEFAULT_PROPORTIONS, TC_JOINTS, default_skeleton
 
 H = 1.8
 SK = default_skeleton(H).subset(list(TC_JOINTS))
@@ -90,19 +98,19 @@ def test_pipeline_moves_fused_dl_vertically_only(tiny_dataset, tmp_path, monkeyp
     (with the IMU branch's feet), and towards the truth."""
     import torch
 
-    from estimator.fusion import FusionConfig, FusionLayer
-    from estimator.inertial import estimate_sequence
-    from estimator.model import EstimatorConfig, TotalCaptureModel, run_sequence
-    from estimator.pvh import PVHCache
-    from estimator.temporal import TSP, TSPConfig
-    from estimator.volumetric import VolumetricPoseNet
-    from sim.formats.totalcapture import load_sequence
+    from totalcap.estimator.fusion import FusionConfig, FusionLayer
+    from totalcap.estimator.inertial import estimate_sequence
+    from totalcap.estimator.model import EstimatorConfig, TotalCaptureModel, run_sequence
+    from totalcap.estimator.pvh import PVHCache
+    from totalcap.estimator.temporal import TSP, TSPConfig
+    from totalcap.estimator.volumetric import VolumetricPoseNet
+    from totalcap.sim.formats.totalcapture import load_sequence
 
     torch.manual_seed(0)
     m = TotalCaptureModel(VolumetricPoseNet(30, 21, 4, 32).eval(), TSP(TSPConfig(hidden=16, layers=1)).eval(),
                           TSP(TSPConfig(hidden=16, layers=1)).eval(), FusionLayer(FusionConfig(hidden=16)).eval())
     seq = load_sequence(tiny_dataset, "S1", "walking2")
-    import estimator.model as M
+    from totalcap.estimator import model as M
 
     monkeypatch.setattr(M, "visual_joints", lambda model, s, *a, **k: np.asarray(s.gt_pos, float) + [0, 0, 0.02])
     cache = PVHCache(tmp_path / "cache")

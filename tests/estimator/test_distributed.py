@@ -1,9 +1,9 @@
 """`totalcap train` under torchrun: 2 CPU processes (gloo) on the tiny dataset.
 
 The command runs through a probe (written below into the test's folder) that records,
-per rank, every file the run writes through ``sim.errors.atomic_path`` /
+per rank, every file the run writes through ``totalcap.sim.core.errors.atomic_path`` /
 ``atomic_write_text`` (the project's only writers) and whether torch.distributed was
-up with 2 ranks; then calls ``estimator.cli.main`` exactly as the ``totalcap`` script does.
+up with 2 ranks; then calls ``totalcap.cli.main`` exactly as the ``totalcap`` script does.
 """
 import json
 import math
@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from estimator.model import TotalCaptureModel
-from estimator.train import TrainingConfig
+from totalcap.estimator.model import TotalCaptureModel
+from totalcap.estimator.train import TrainingConfig
 
 REPO = Path(__file__).resolve().parents[2]
 
 PROBE = r'''
 import contextlib, json, os, sys
-import sim.errors as E
+import totalcap.sim.core.errors as E
 
 rank = os.environ.get("RANK", "?")
 log = open(os.path.join(os.environ["PROBE_DIR"], f"writes_rank{rank}.txt"), "a")
@@ -39,7 +39,7 @@ def atomic_write_text(path, *a, **k):
     return _text(path, *a, **k)
 
 E.atomic_path, E.atomic_write_text = atomic_path, atomic_write_text   # before estimator imports them
-from estimator.cli import main
+from totalcap.cli import main
 rc = main(sys.argv[1:])
 import torch.distributed as dist
 info = {"rc": rc, "initialized": dist.is_initialized(),
@@ -55,7 +55,7 @@ sys.exit(rc)
 FIT_PROBE = r'''
 import json, os, sys
 import torch
-from estimator.train import Trainer, TrainingConfig
+from totalcap.estimator.train import Trainer, TrainingConfig
 
 tr = Trainer(os.environ["OUT"], TrainingConfig(device="cpu", seed=3), [], progress=False, log=lambda *a: None)
 X = torch.linspace(-1, 1, 9)[:, None]

@@ -12,11 +12,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from estimator import inertial as ine
-from sim import conventions as cv
-from sim.joint_limits import JOINT_LIMITS, LIMIT_EULER_ORDER
-from sim.skeleton import forward_kinematics, local_from_global
-from sim.tc import SENSOR_BONE, TC_JOINTS, TC_SENSORS, default_skeleton
+from totalcap.estimator import inertial as ine
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.studio.joint_limits import JOINT_LIMITS, LIMIT_EULER_ORDER
+from totalcap.sim.core.skeleton import forward_kinematics, local_from_global
+from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS, default_skeleton
 
 FPS = 60.0
 HOLD = 60          # frames of T-pose at the start
@@ -320,8 +320,8 @@ def test_estimate_sequence_files_pose_and_defaults():
 
 
 def test_bone_lengths_from_the_sequence_bvh(tmp_path):
-    bvh = pytest.importorskip("sim.bvh")
-    from sim.motion import Motion
+    bvh = pytest.importorskip("totalcap.sim.formats.bvh")
+    from totalcap.sim.core.motion import Motion
 
     sk = default_skeleton(1.6)
     T = 5
@@ -344,7 +344,7 @@ def test_bone_lengths_from_the_sequence_bvh(tmp_path):
 def test_on_disk_round_trip_through_the_dataset_files(tmp_path):
     """Write the synthetic sequence in the TotalCapture layout (the dataset engineer's writers, Vicon
     frame and inches on disk), read it back with load_sequence: the estimator is exact."""
-    tcf = pytest.importorskip("sim.formats.totalcapture")
+    tcf = pytest.importorskip("totalcap.sim.formats.totalcapture")
     d = scenario(13)
     T = 300
     folder = tmp_path / "S1" / "walking1"
@@ -366,10 +366,10 @@ def test_on_disk_round_trip_through_the_dataset_files(tmp_path):
 def _simulate(preset, seed, T=480):
     """The IMU engineer's simulator on the MuJoCo humanoid playing a synthetic motion."""
     pytest.importorskip("mujoco")
-    imu = pytest.importorskip("sim.imu")
-    from sim.humanoid import BodyShape, compile_humanoid
-    from sim.motion import Motion
-    from sim.playback import iter_playback
+    imu = pytest.importorskip("totalcap.sim.studio.imu")
+    from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
+    from totalcap.sim.core.motion import Motion
+    from totalcap.sim.studio.playback import iter_playback
 
     hum = compile_humanoid(BodyShape(), floor=False)
     _, lq, root = make_motion(np.random.default_rng(seed), T=T)
@@ -406,8 +406,8 @@ BVH_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
 def test_end_to_end_on_a_generated_dataset(tmp_path):
     """The generator (MuJoCo humanoid, IMU simulator 'none', files on disk) -> load_sequence ->
     estimate_sequence. Oracle: the ground truth the generator wrote (MuJoCo body frames)."""
-    gen = pytest.importorskip("sim.generate")
-    tcf = pytest.importorskip("sim.formats.totalcapture")
+    gen = pytest.importorskip("totalcap.sim.studio.generate")
+    tcf = pytest.importorskip("totalcap.sim.formats.totalcapture")
     cfg = gen.GenerateConfig(motions=(str(BVH_DIR / "bandai_walk_normal_001.bvh"),), out=str(tmp_path), subjects=1,
                              resolution=(64, 36), imu_noise="none", matte_noise="none", max_frames=120,
                              xsens_sensors=False)
@@ -429,11 +429,11 @@ def test_xsens_preset_on_a_procedural_walk_within_40mm():
     """A procedural walk (T-pose hold first) on an unseen-size subject, read by the IMU simulator
     with the 'xsens' error model as the generator does; ground truth from MuJoCo's body frames.
     Every calibration path stays within the 40 mm target (root-relative MPJPE, 21 joints)."""
-    motions = pytest.importorskip("sim.motions")
-    imu = pytest.importorskip("sim.imu")
-    from sim.formats.totalcapture import ImuData
-    from sim.humanoid import SUBJECT_SHAPES, compile_humanoid
-    from sim.playback import iter_playback
+    motions = pytest.importorskip("totalcap.sim.studio.motions")
+    imu = pytest.importorskip("totalcap.sim.studio.imu")
+    from totalcap.sim.formats.totalcapture import ImuData
+    from totalcap.sim.studio.humanoid import SUBJECT_SHAPES, compile_humanoid
+    from totalcap.sim.studio.playback import iter_playback
 
     hum = compile_humanoid(SUBJECT_SHAPES["tall_slim"], floor=False)
     m = motions.library(3, 8.0, hum.skeleton, names=["walking2"])["walking2"]

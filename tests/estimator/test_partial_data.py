@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.cli import main
-from estimator.fusion import FusionConfig, FusionLayer
-from estimator.inertial import estimate_sequence
-from estimator.metrics import joint_errors
-from estimator.model import TotalCaptureModel, visual_joints
-from estimator.pvh import PVHCache
-from estimator.temporal import TSP, TSPConfig
-from estimator.volumetric import VolumetricPoseNet
-from sim.formats.totalcapture import load_sequence
-from sim.tc import TC_SENSORS
+from totalcap.cli import main
+from totalcap.estimator.fusion import FusionConfig, FusionLayer
+from totalcap.estimator.inertial import estimate_sequence
+from totalcap.estimator.metrics import joint_errors
+from totalcap.estimator.model import TotalCaptureModel, visual_joints
+from totalcap.estimator.pvh import PVHCache
+from totalcap.estimator.temporal import TSP, TSPConfig
+from totalcap.estimator.volumetric import VolumetricPoseNet
+from totalcap.sim.formats.totalcapture import load_sequence
+from totalcap.sim.core.topology import TC_SENSORS
 
-from estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
+from totalcap.estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
 KEY = "S1/walking2"                      # the tiny set's test sequence
 METRICS = ("mpjpe_mm", "mpjpe16_mm", "mpjpe_rel_mm")
 

@@ -4,13 +4,13 @@ import json
 import numpy as np
 import pytest
 
-from estimator.evaluate import evaluate, print_report, summarize
-from estimator.model import TotalCaptureModel
-from estimator.train import CHECKPOINT, TrainingConfig, train
+from totalcap.estimator.evaluate import evaluate, print_report, summarize
+from totalcap.estimator.model import TotalCaptureModel
+from totalcap.estimator.train import CHECKPOINT, TrainingConfig, train
 
-from sim.tc import TC_JOINTS
+from totalcap.sim.core.topology import TC_JOINTS
 
-from estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
+from totalcap.estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
 
 
 def _cfg():
@@ -55,7 +55,7 @@ def test_changed_config_refuses_to_resume(tiny_dataset, tmp_path):
     cfg.tsp_epochs = cfg.fusion_epochs = 1
     train([tiny_dataset], out, cfg, progress=False, log=lambda *_: None)
     cfg.cnn_epochs = 3
-    from sim.errors import UserError
+    from totalcap.sim.core.errors import UserError
 
     with pytest.raises(UserError, match="another configuration"):
         train([tiny_dataset], out, cfg, progress=False, log=lambda *_: None)
@@ -66,7 +66,7 @@ def test_cnn_from_retrains_only_the_temporal_stages(tiny_dataset, tmp_path):
     config) and trains the LSTMs and the fusion on its estimates, with another symmetric-view count."""
     from dataclasses import replace
 
-    from estimator.model import EstimatorConfig
+    from totalcap.estimator.model import EstimatorConfig
 
     first = train([tiny_dataset], tmp_path / "a", _cfg(), progress=False, log=lambda *_: None)
     cfg = replace(_cfg(), cnn_width=8, estimator=EstimatorConfig(cnn_views=4))
@@ -87,7 +87,7 @@ def test_cnn_init_fine_tunes_from_a_model(tiny_dataset, tmp_path):
     width) and trains it further; it cannot be combined with cnn_from."""
     from dataclasses import replace
 
-    from sim.errors import UserError
+    from totalcap.sim.core.errors import UserError
 
     first = train([tiny_dataset], tmp_path / "a", _cfg(), progress=False, log=lambda *_: None)
     cfg = replace(_cfg(), cnn_width=8, cnn_epochs=1, cnn_lr=1e-4)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from estimator import pvh as P
-from sim.camera import Camera, look_at
+from totalcap.estimator import pvh as P
+from totalcap.sim.core.camera import Camera, look_at
 
 try:
-    from sim.rig import default_rig
+    from totalcap.sim.studio.rig import default_rig
 except ImportError:  # camera engineer's module not there: 8 cameras around a 4 x 6 m volume
     default_rig = None
 
@@ -281,8 +281,8 @@ def test_cache_round_trip(tmp_path):
 
 def _sphere_dataset(root, cams, centres, radius):
     """A TotalCapture-layout folder with matte videos of a ball (via the project's writers)."""
-    from sim.camera import write_calibration
-    from sim.formats.mattes import MatteWriter
+    from totalcap.sim.core.camera import write_calibration
+    from totalcap.sim.formats.mattes import MatteWriter
 
     write_calibration(root / "calibration.cal", cams)
     d = root / "S1" / "walking2"
@@ -295,10 +295,10 @@ def _sphere_dataset(root, cams, centres, radius):
 
 
 def test_cli_pvh_writes_volume_and_mesh(tmp_path, capsys):
-    pytest.importorskip("sim.formats.totalcapture")
+    pytest.importorskip("totalcap.sim.formats.totalcapture")
     import trimesh
 
-    from estimator.cli import main
+    from totalcap.cli import main
 
     cams = rig(240, 136)
     centre, r = np.array([0.4, -0.3, 1.0]), 0.35

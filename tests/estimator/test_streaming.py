@@ -1,6 +1,6 @@
 """LiveEstimator (frame by frame, causal) against the batch run_sequence on the tiny dataset.
 
-Oracle: :func:`estimator.model.run_sequence`. Streaming must give the same numbers to
+Oracle: :func:`totalcap.estimator.model.run_sequence`. Streaming must give the same numbers to
 float32 rounding (1e-6 m), except where causality forbids it: a lost IMU sample is held in
 the stream but slerped across the gap in the batch run. The batch run on the stream with
 those samples held must then equal the stream everywhere.
@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.fusion import FusionConfig, FusionLayer, fuse_mean
-from estimator.inertial import estimate_sequence
-from estimator.model import TotalCaptureModel, _hold_fill, run_sequence
-from estimator.pvh import PVHCache
-from estimator.streaming import LiveEstimator, run_live
-from estimator.temporal import TSP, TSPConfig, apply_tsp
-from estimator.volumetric import VolumetricPoseNet
-from sim.formats.totalcapture import iter_mattes, load_sequence
-from sim.tc import TC_JOINTS, TC_SENSORS
+from totalcap.estimator.fusion import FusionConfig, FusionLayer, fuse_mean
+from totalcap.estimator.inertial import estimate_sequence
+from totalcap.estimator.model import TotalCaptureModel, _hold_fill, run_sequence
+from totalcap.estimator.pvh import PVHCache
+from totalcap.estimator.streaming import LiveEstimator, run_live
+from totalcap.estimator.temporal import TSP, TSPConfig, apply_tsp
+from totalcap.estimator.volumetric import VolumetricPoseNet
+from totalcap.sim.formats.totalcapture import iter_mattes, load_sequence
+from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
 
-from estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
+from totalcap.estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
 TOL = 1e-6          # metres: float32 rounding of the CNN/LSTM/fusion (same ops, other batch sizes)
 
 
@@ -149,10 +149,10 @@ def test_imu_only_live_is_the_inertial_branch_at_the_origin(tiny_dataset, model)
 
 
 def test_pvh_early_out_equals_all_cameras(tiny_dataset, monkeypatch):
-    """The CPU path of estimator.pvh that evaluates the cameras one after the other (what makes the
+    """The CPU path of totalcap.estimator.pvh that evaluates the cameras one after the other (what makes the
     live estimator fast enough) gives the all-camera path's numbers bit for bit: soft and hard
     mattes, uint8 and float, a batch of grids, supersampling, an empty camera, min_views."""
-    from estimator import pvh as P
+    from totalcap.estimator import pvh as P
 
     seq = load_sequence(tiny_dataset, "S1", "walking2")
     cams = [c for c in seq.cameras if c.name in seq.matte_paths]

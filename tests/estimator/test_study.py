@@ -5,19 +5,27 @@ import json
 import numpy as np
 import pytest
 
-from estimator.evaluate import evaluate
-from estimator.model import EstimatorConfig, TotalCaptureModel
-from estimator.study import (IMU_ERROR_FIELDS, MAX_PACKET_LOSS, camera_counts, camera_subsets, registered_presets,
-                             run_study, scale_imu_errors, scaled_preset)
-from estimator.train import TrainingConfig, train
-from sim.camera import look_at
-from sim.errors import UserError
-from sim.formats.totalcapture import iter_mattes, load_sequence
-from sim.imu import IMU_PRESETS
-from sim.render import MATTE_PRESETS
-from sim.rig import default_rig
+from totalcap.estimator.evaluate import evaluate
+from totalcap.estimator.model import EstimatorConfig, TotalCaptureModel
+from totalcap.cli.study import (
+    IMU_ERROR_FIELDS,
+    MAX_PACKET_LOSS,
+    camera_counts,
+    camera_subsets,
+    registered_presets,
+    run_study,
+    scale_imu_errors,
+    scaled_preset,
+)
+from totalcap.estimator.train import TrainingConfig, train
+from totalcap.sim.core.camera import look_at
+from totalcap.sim.core.errors import UserError
+from totalcap.sim.formats.totalcapture import iter_mattes, load_sequence
+from totalcap.sim.studio.imu import IMU_PRESETS
+from totalcap.sim.studio.render import MATTE_PRESETS
+from totalcap.sim.studio.rig import default_rig
 
-from estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
+from totalcap.estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
 
 
 # ---------------------------------------------------------------------------

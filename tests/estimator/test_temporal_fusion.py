@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
-from estimator.metrics import column_of, format_table, mpjpe_mm
-from estimator.temporal import TSP, StreamingTSP, TSPConfig, apply_tsp, windows
+from totalcap.estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
+from totalcap.estimator.metrics import column_of, format_table, mpjpe_mm
+from totalcap.estimator.temporal import TSP, StreamingTSP, TSPConfig, apply_tsp, windows
 
 
 def _smooth_poses(rng, T, J=21):

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from estimator import pvh as P
-from estimator import volumetric as V
-from sim.tc import TC_JOINTS
+from totalcap.estimator import pvh as P
+from totalcap.estimator import volumetric as V
+from totalcap.sim.core.topology import TC_JOINTS
 from tests.estimator.test_pvh import render_sphere, rig
 
 
@@ -183,7 +183,7 @@ def test_sequence_volumes_and_build_samples_through_the_reader_with_cache(tmp_pa
 
     fake = types.SimpleNamespace(iter_mattes=iter_mattes, discover=lambda root: [seq],
                                  load_sequence=lambda root, subject, sq: seq)
-    monkeypatch.setitem(sys.modules, "sim.formats.totalcapture", fake)
+    monkeypatch.setitem(sys.modules, "totalcap.sim.formats.totalcapture", fake)
     cache = P.PVHCache(tmp_path / "cache")
     vols, cen = V.sequence_volumes(seq, n=16, cache=cache, batch=2)
     assert vols.shape == (T, 16, 16, 16) and vols.dtype == np.uint8

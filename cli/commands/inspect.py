@@ -1,0 +1,196 @@
+"""``totalcap inspect FILE.bvh``: what a BVH file holds and how it plays on the humanoid.
+
+Reports the joints, frames and frame rate, the detected (or given) unit and up axis,
+the mapping onto the 21 TotalCapture joints (and which are missing), and the
+kinematic playback quality of the retargeted motion (:func:`totalcap.sim.studio.retarget.prepare_motion`,
+60 fps, grounded) on the default humanoid:
+
+* ``playback_max_error_mm``: largest distance between MuJoCo's joint positions
+  (``xpos``, and the end-site sites) and the project's forward kinematics of the
+  same motion, over all joints and frames (a builder / playback consistency check).
+* ``ground_penetration_max_mm``: deepest point of any body segment below the floor.
+* ``foot_skate_mm``: mean horizontal slide of the heel/toe points per ground-contact
+  phase (:func:`totalcap.sim.studio.playback.foot_skate`).
+
+``--json`` prints one JSON object with those keys and ``joints, frames, fps, unit_m,
+up_axis, mapped`` (TotalCapture joint -> source joint), ``missing``.
+
+``--physics`` also plays the motion through the physics simulation
+(:class:`totalcap.sim.studio.physics.PhysicsPlayback`, its own copy of the humanoid) and reports
+*its* quality under the top-level keys ``tracking_error_mm`` (mean joint position
+error against the re-grounded reference), ``fell``, ``foot_skate_mm`` (foot points within
+1 cm of the floor count as in contact: the floor is real there, while the kinematic value
+keeps the 3 cm heuristic for references whose feet hover or sink),
+``ground_penetration_max_mm``, ``residual_force_mean_n`` (the kinematic values of the
+last two move to ``kinematic_foot_skate_mm`` / ``kinematic_ground_penetration_max_mm``),
+with the whole summary under ``physics`` (``error`` when the motion is not trackable).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from totalcap.sim.core.errors import UserError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", metavar="FILE.bvh", help="BVH file to inspect")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--unit", type=float, metavar="M", default=None,
+                   help="metres per file unit (default: detected from the skeleton height)")
+    p.add_argument("--up", metavar="AXIS", default=None, help="the file's up axis: x, y, z, -y, -z (default: detected)")
+    p.add_argument("--map", metavar="FILE", default=None,
+                   help="joint map file (JSON {TCJoint: SourceJoint} or two columns); default: detect the scheme")
+    p.add_argument("--shape", default="default", help="humanoid body shape to play on (totalcap.sim.studio.humanoid.SUBJECT_SHAPES)")
+    p.add_argument("--physics", action="store_true",
+                   help="also play it through the physics simulation and report tracking, skate, penetration, residual")
+
+
+def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_map: dict | None = None,
+                shape=None, physics: bool = False) -> dict:
+    """The facts ``totalcap inspect`` prints, as a JSON-ready dict (see the module docstring).
+
+    Units: ``unit_m`` metres per file unit, ``fps`` the file's frame rate, distances in mm.
+    """
+    from totalcap.sim.formats.bvh import parse_bvh
+    from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
+    from totalcap.sim.studio.playback import (
+        body_positions,
+        foot_points,
+        foot_skate,
+        ground_penetration,
+        iter_playback,
+    )
+    from totalcap.sim.studio.retarget import prepare_motion
+    from totalcap.sim.core.topology import TC_JOINTS
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"no such file: {path}")
+    if unit_m is not None and not unit_m > 0:
+        raise UserError(f"--unit must be positive, got {unit_m}")
+    bvh = parse_bvh(path)
+    try:
+        src = bvh.to_motion(unit_m=unit_m, up=up)
+    except ValueError as e:   # an unknown --up axis
+        raise UserError(str(e)) from None
+    hum = compile_humanoid(shape or BodyShape(), floor=True)
+    motion, rep = prepare_motion(src, hum.skeleton, joint_map)
+    sk = motion.skeleton
+    pos, _ = motion.fk()
+    bodies = list(hum.joint_names)
+    b_idx = [sk.index(n) for n in bodies]
+    ends = [e for e in sk.end_sites if e in sk.names]
+    e_idx = [sk.index(e) for e in ends]
+    e_sid = [hum.model.site(e).id for e in ends]
+    err = pen = 0.0
+    feet = np.empty((motion.num_frames, 4, 3))
+    for i, d in iter_playback(hum, motion):
+        err = max(err, float(np.abs(np.linalg.norm(body_positions(hum, d, bodies) - pos[i, b_idx], axis=1)).max()))
+        if ends:
+            err = max(err, float(np.linalg.norm(d.site_xpos[e_sid] - pos[i, e_idx], axis=1).max()))
+        pen = max(pen, ground_penetration(hum, d))
+        feet[i] = foot_points(hum, d)
+    fps_src = 1.0 / bvh.frame_time if bvh.frame_time > 0 else float("nan")
+    out = {
+        "file": str(path),
+        "joints": list(bvh.names),
+        "end_sites": list(bvh.end_sites),
+        "frames": int(bvh.num_frames),
+        "fps": round(float(fps_src), 6),
+        "duration_s": round((bvh.num_frames - 1) * bvh.frame_time, 6),
+        "unit_m": float(src.meta.get("unit_m", unit_m if unit_m is not None else float("nan"))),
+        "unit_given": unit_m is not None,
+        "up_axis": str(src.meta.get("up_axis", up)),
+        "up_given": up is not None,
+        "scheme": rep.scheme,
+        "mapped": {j: rep.mapped[j] for j in TC_JOINTS if j in rep.mapped},
+        "missing": [j for j in TC_JOINTS if j not in rep.mapped],
+        "missing_end_sites": [j for j in rep.missing if j not in TC_JOINTS],
+        "dropped": list(rep.dropped),
+        "root_scale": float(rep.scale),
+        "humanoid": {"shape": hum.shape.name, "height_m": hum.shape.height, "mass_kg": hum.shape.mass},
+        "playback_frames": int(motion.num_frames),
+        "playback_fps": float(motion.fps),
+        "playback_max_error_mm": err * 1000.0,
+        "ground_penetration_max_mm": pen,
+        "foot_skate_mm": foot_skate(feet, motion.fps),
+    }
+    if physics:
+        from totalcap.sim.studio.physics import physics_report
+
+        phys = physics_report(compile_humanoid(hum.shape, floor=True), motion)
+        out["kinematic_foot_skate_mm"] = out.pop("foot_skate_mm")
+        out["kinematic_ground_penetration_max_mm"] = out.pop("ground_penetration_max_mm")
+        out.update({k: phys[k] for k in ("tracking_error_mm", "fell", "foot_skate_mm", "ground_penetration_max_mm",
+                                         "residual_force_mean_n")})
+        out["physics"] = phys
+    return out
+
+
+def _text(r: dict) -> str:
+    joints = [j for j in r["joints"] if j not in r["end_sites"]]
+    lines = [
+        f"{r['file']}",
+        f"  joints: {len(joints)} (+{len(r['end_sites'])} end sites): {' '.join(joints)}",
+        f"  frames: {r['frames']} at {r['fps']:g} fps ({r['duration_s']:.2f} s)",
+        f"  unit: {r['unit_m']:.6g} m per file unit ({'given' if r['unit_given'] else 'detected'}); "
+        f"up axis: {r['up_axis']} ({'given' if r['up_given'] else 'detected'})",
+        f"  mapping ({r['scheme']}): {len(r['mapped'])}/21 TotalCapture joints",
+    ]
+    for tc, s in r["mapped"].items():
+        lines.append(f"    {tc:<14} <- {s}")
+    lines.append(f"  missing: {', '.join(r['missing']) or 'none'}"
+                 + (f" (end sites: {', '.join(r['missing_end_sites'])})" if r["missing_end_sites"] else ""))
+    lines.append(f"  dropped source joints: {', '.join(r['dropped']) or 'none'}")
+    h = r["humanoid"]
+    lines += [
+        f"  playback on the '{h['shape']}' humanoid ({h['height_m']:.2f} m, {h['mass_kg']:.0f} kg), "
+        f"{r['playback_frames']} frames at {r['playback_fps']:g} fps:",
+        f"    MuJoCo vs FK max error: {r['playback_max_error_mm']:.3g} mm",
+    ]
+    if "physics" not in r:
+        lines += [f"    ground penetration max: {r['ground_penetration_max_mm']:.1f} mm",
+                  f"    foot skate: {r['foot_skate_mm']:.1f} mm per contact phase"]
+        return "\n".join(lines)
+    p = r["physics"]
+    lines += [
+        f"    ground penetration max: {r['kinematic_ground_penetration_max_mm']:.1f} mm",
+        f"    foot skate: {r['kinematic_foot_skate_mm']:.1f} mm per contact phase",
+        f"  physics playback ({p['frames']} frames, reference shifted {p['reference_shift_mm']:+.1f} mm to the floor):",
+        f"    tracking error: {r['tracking_error_mm']:.1f} mm mean joint position error (max {p['tracking_error_max_mm']:.1f})",
+        f"    fell: {'yes' if r['fell'] else 'no'}",
+        f"    ground penetration max: {r['ground_penetration_max_mm']:.1f} mm",
+        f"    foot skate: {r['foot_skate_mm']:.1f} mm per contact phase "
+        "(heel/toe points of a foot on the floor, within 1 cm of it)",
+        f"    reference stance feet planted on the floor: root shifted up to {p['plant_root_max_mm']:.1f} mm, "
+        f"a foot up to {p['plant_foot_max_mm']:.1f} mm",
+        f"    reference heels lifted off a glide: {p['heel_lift_frames']} frames, "
+        f"up to {p['heel_lift_max_deg']:.0f} deg",
+        f"    landings (the reference's steps): {p['landings']}; other touchdowns of the simulated feet "
+        f"(bounces, brushes): {p['extra_touchdowns']}; frames with neither foot on the floor: {p['airborne_frames']}",
+        f"    residual root force: {r['residual_force_mean_n']:.1f} N mean, {p['residual_force_max_n']:.1f} N max; "
+        f"torque {p['residual_torque_mean_nm']:.1f} N m mean",
+    ]
+    if "error" in p:
+        lines.append(f"    NOT TRACKABLE: {p['error']}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from totalcap.sim.studio.humanoid import SUBJECT_SHAPES
+
+    joint_map = None
+    if args.map:
+        from totalcap.sim.studio.retarget import load_joint_map
+
+        joint_map = load_joint_map(args.map)
+    if args.shape not in SUBJECT_SHAPES:
+        raise UserError(f"unknown --shape {args.shape!r}; choose from {', '.join(SUBJECT_SHAPES)}")
+    r = inspect_bvh(args.file, unit_m=args.unit, up=args.up, joint_map=joint_map, shape=SUBJECT_SHAPES[args.shape],
+                    physics=args.physics)
+    print(json.dumps(r, indent=2) if args.json else _text(r))
+    return 0

@@ -1,0 +1,741 @@
+"""Real recordings are messy: detect, repair and report what is wrong with the streams.
+
+What real TotalCapture-like streams do, and what this module does about it:
+
+* **Start-up glitches**: before a sensor syncs it reports NaN, zero or identity
+  quaternions, zero acceleration or garbage (random orientations). :func:`clean_imu` finds,
+  per sensor, the first run of ``settle`` plausible, continuous samples (no step above
+  ``jump_deg``); everything before it is a start-up glitch (also a frozen prefix that ends
+  in a jump). Those samples hold the first good one.
+* **Isolated outliers**: a knock reading 90 m/s² on one sample, a quaternion that jumps
+  and comes back on the next frame. An excursion of at most ``max_run`` samples that leaves
+  and returns to the stream (quaternion: more than ``jump_deg`` from both neighbours, which
+  are within ``jump_deg`` of each other; acc / gyro / mag: further than the channel's floor
+  and ``spike_k`` robust standard deviations from the 5-sample running median) is repaired
+  by slerp (quaternions) or linear interpolation (vectors) between its neighbours.
+  Human motion cannot leave and come back within one frame at 60 Hz
+  (20°/frame = 1200°/s), so these rules leave clean recordings untouched; an impact
+  shorter than ``max_run + 1`` samples that departs by more than ``acc_spike`` is,
+  however, indistinguishable from a knock (raise ``acc_spike`` for jumping data).
+* **Invalid samples** anywhere (NaN, zero / non-unit / identity quaternion, exact zero or
+  out-of-range acceleration): repaired the same way and flagged.
+* **Jumps that do not return** (an orientation reset: a step above ``jump_deg`` and
+  ``jump_ratio`` times the steps around it) are reported, not changed.
+* **Lag between modalities**: :func:`estimate_lag` cross-correlates the angular speed of the
+  IMU orientations with that of the Vicon bones (``gt_ori``) or of segment directions from
+  the joint positions (``gt_pos``). Angular speed ``|ω|`` is unchanged by the constant
+  calibration rotations (``R_ref`` on the left, ``R_ib`` on the right), so no calibration
+  is needed.
+* **Unequal lengths**: :func:`align_streams` states the rule (``'start'``, ``'end'``,
+  ``'auto'`` = the measured lag) and returns the slices.
+
+Everything found goes in a :class:`StreamReport` (``.to_dict()`` for JSON, ``.summary()``
+for printing). A clean stream comes back bit-identical with an empty report.
+
+Conventions: quaternions **w x y z** (sensor -> Xsens global), acceleration m/s² in the
+sensor frame with gravity, gyro rad/s, frames 0-based indices into the arrays given, lags in
+frames (positive = the IMU stream is late: IMU frame ``j + lag`` is reference frame ``j``).
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from scipy.ndimage import median_filter
+
+from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
+
+RULES = ("start", "end", "auto")
+
+
+# ---------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------
+@dataclass
+class StreamReport:
+    """What was found in one sequence's streams (frames index the stream they refer to).
+
+    Attributes:
+        lengths: stream name -> frames in its file (``'gt'``, ``'imu'``, ``'video'``...).
+        alignment: ``{'rule', 'num_frames', 'offsets', 'dropped'}`` from :func:`align_streams`.
+        lag: ``{'frames', 'corr', 'runner_up', 'method', 'searched'}`` from :func:`estimate_lag`.
+        startup: sensor -> number of leading frames that were start-up glitches.
+        invalid: sensor -> frames with invalid values (NaN, zero/identity/non-unit quaternion,
+            impossible acceleration or gyro), after the start-up.
+        outliers: sensor -> ``[(frame, channel)]`` isolated excursions repaired
+            (channel ``'quat'``, ``'acc'``, ``'gyro'``, ``'mag'``).
+        jumps: sensor -> frames where the orientation steps by more than ``jump_deg`` and
+            stays (reported, not repaired).
+        dead: sensors without a single valid sample (left NaN).
+        absent: sensor -> channels with no value at all (an export without gyro / mag; left
+            as they are, not an issue).
+        notes: decisions taken that the user should know of (e.g. a fallback rule).
+        repaired: number of (frame, sensor) samples changed.
+    """
+
+    lengths: dict = field(default_factory=dict)
+    alignment: dict | None = None
+    lag: dict | None = None
+    startup: dict = field(default_factory=dict)
+    invalid: dict = field(default_factory=dict)
+    outliers: dict = field(default_factory=dict)
+    jumps: dict = field(default_factory=dict)
+    dead: list = field(default_factory=list)
+    absent: dict = field(default_factory=dict)
+    repaired: int = 0
+    notes: list = field(default_factory=list)
+
+    def issues(self) -> list[str]:
+        """One line per problem found (empty: nothing wrong)."""
+        out = []
+        if self.lengths and len(set(self.lengths.values())) > 1:
+            out.append("unequal lengths: " + ", ".join(f"{k} {v}" for k, v in self.lengths.items()))
+        if self.alignment and any(a or b for a, b in self.alignment["dropped"].values()):
+            d = ", ".join(f"{k} -{a}/-{b}" for k, (a, b) in self.alignment["dropped"].items() if a or b)
+            out.append(f"aligned by rule '{self.alignment['rule']}' to {self.alignment['num_frames']} frames "
+                       f"(frames cut at start/end: {d})")
+        if self.lag and self.lag["frames"] != 0:
+            out.append(f"IMU lag {self.lag['frames']:+d} frames vs the ground truth "
+                       f"(correlation {self.lag['corr']:.3f}, next best {self.lag['runner_up']:.3f})")
+        for s, n in self.startup.items():
+            out.append(f"{s}: {n} start-up frame(s) before the sensor synced")
+        for s, fr in self.invalid.items():
+            out.append(f"{s}: {len(fr)} invalid sample(s) at frames {_short(fr)}")
+        for s, lst in self.outliers.items():
+            out.append(f"{s}: {len(lst)} isolated outlier(s): " + _short([f"{c}@{f}" for f, c in lst]))
+        for s, fr in self.jumps.items():
+            out.append(f"{s}: orientation jumps that do not return at frames {_short(fr)}")
+        for s in self.dead:
+            out.append(f"{s}: no valid sample at all")
+        return out + list(self.notes)
+
+    def __bool__(self) -> bool:
+        """True when something was found."""
+        return bool(self.issues())
+
+    def summary(self) -> str:
+        """Printable summary ('streams: clean' when nothing was found)."""
+        iss = self.issues()
+        return "streams: clean" if not iss else "streams:\n" + "\n".join("  " + i for i in iss)
+
+    def to_dict(self) -> dict:
+        """JSON-safe dict (for ``evaluate --json``)."""
+        return {"lengths": dict(self.lengths), "alignment": self.alignment, "lag": self.lag,
+                "startup": dict(self.startup), "invalid": {k: list(map(int, v)) for k, v in self.invalid.items()},
+                "outliers": {k: [[int(f), c] for f, c in v] for k, v in self.outliers.items()},
+                "jumps": {k: list(map(int, v)) for k, v in self.jumps.items()}, "dead": list(self.dead),
+                "absent": dict(self.absent), "notes": list(self.notes), "repaired": int(self.repaired), "issues": self.issues()}
+
+
+def _short(items, n: int = 8) -> str:
+    items = list(items)
+    s = ", ".join(str(i) for i in items[:n])
+    return s + (f", ... (+{len(items) - n})" if len(items) > n else "")
+
+
+# ---------------------------------------------------------------------------
+# Cleaning
+# ---------------------------------------------------------------------------
+@dataclass
+class CleanParams:
+    """Thresholds of :func:`clean_imu` (defaults for 60 Hz Xsens MTw-like streams).
+
+    Attributes:
+        jump_deg: an orientation step (one frame) larger than this is not motion
+            (20° at 60 Hz = 1200°/s).
+        jump_ratio: a step that stays is reported as a jump when it is above ``jump_deg`` and
+            this many times the median of the steps around it.
+        max_run: excursions of at most this many samples are isolated outliers.
+        settle: a sensor is synced from the first run of this many valid, continuous samples,
+        startup_max: ... searched for in the first ``startup_max`` frames only.
+        acc_spike, gyro_spike, mag_spike: least departure from the running median of an
+            outlier, m/s², rad/s, normalised field units.
+        spike_k: and at least this many robust standard deviations of that departure.
+        acc_max, gyro_max: an absolute component above this is impossible (MTw: ±160 m/s²,
+            ±2000°/s = 34.9 rad/s).
+        norm_tol: a quaternion whose norm is further than this from 1 is invalid.
+        identity_invalid: an exact identity quaternion ``(1, 0, 0, 0)`` is a placeholder.
+    """
+
+    jump_deg: float = 20.0
+    jump_ratio: float = 3.0
+    max_run: int = 2
+    settle: int = 5
+    startup_max: int = 120
+    acc_spike: float = 40.0
+    gyro_spike: float = 15.0
+    mag_spike: float = 1.0
+    spike_k: float = 8.0
+    acc_max: float = 200.0
+    gyro_max: float = 40.0
+    norm_tol: float = 0.05
+    identity_invalid: bool = True
+
+
+class CleanedImu(NamedTuple):
+    """Result of :func:`clean_imu`; unpacks as ``quat, acc, gyro, mag, valid, report``."""
+
+    quat: np.ndarray
+    acc: np.ndarray
+    gyro: np.ndarray | None
+    mag: np.ndarray | None
+    valid: np.ndarray
+    report: StreamReport
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) between unit quaternions ``(..., 4)``, sign-blind."""
+    d = np.abs(np.sum(a * b, axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def _quat_spikes(q: np.ndarray, ok: np.ndarray, thr: float, max_run: int) -> np.ndarray:
+    """Samples of ``q (T, 4)`` (among ``ok``) that leave the stream and come back within ``max_run``."""
+    idx = np.nonzero(ok)[0]
+    spike = np.zeros(len(q), bool)
+    n = len(idx)
+    if n < 3:
+        return spike
+    qs = q[idx]
+    taken = np.zeros(n, bool)
+    for L in range(1, max_run + 1):
+        if n < L + 2:
+            break
+        i = np.arange(1, n - L)
+        prev, nxt = qs[i - 1], qs[i + L]
+        cond = _angle(prev, nxt) < thr
+        for k in range(L):
+            run = qs[i + k]
+            cond &= (_angle(prev, run) > thr) & (_angle(nxt, run) > thr)
+        for k in range(L):
+            cond &= ~taken[i + k]
+        for k in range(L):
+            taken[i[cond] + k] = True
+    spike[idx[taken]] = True
+    return spike
+
+
+def _vector_spikes(x: np.ndarray, ok: np.ndarray, floor: float, k: float, max_run: int) -> np.ndarray:
+    """Samples of ``x (T, 3)`` (among ``ok``) departing from the running median (runs <= max_run)."""
+    idx = np.nonzero(ok)[0]
+    spike = np.zeros(len(x), bool)
+    if len(idx) < 2 * max_run + 3:
+        return spike
+    xs = x[idx]
+    w = 2 * max_run + 1
+    med = median_filter(xs, size=(w, 1), mode="nearest")
+    r = np.linalg.norm(xs - med, axis=-1)
+    scale = 1.4826 * float(np.median(r))
+    cand = r > max(floor, k * scale)
+    if not cand.any():
+        return spike
+    # keep candidate runs no longer than max_run (longer ones are events, not outliers)
+    edges = np.diff(np.concatenate([[0], cand.astype(np.int8), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    for a, b in zip(starts, ends):
+        if b - a <= max_run:
+            spike[idx[a:b]] = True
+    return spike
+
+
+def _startup(q: np.ndarray, ok: np.ndarray, thr: float, p: CleanParams) -> int:
+    """Number of leading start-up frames of one sensor (0 when it is fine from frame 0)."""
+    T = len(q)
+    lim = min(T, p.startup_max + p.settle)
+    if lim == 0:
+        return 0
+    step = np.full(lim, np.inf)
+    step[1:] = _angle(q[:lim - 1], q[1:lim])
+    good = ok[:lim].copy()
+    cont = np.zeros(lim, bool)                   # sample t continues from t-1
+    cont[1:] = good[1:] & good[:-1] & (step[1:] <= thr)
+
+    def settled_from(t0):
+        for t in range(t0, min(p.startup_max, lim - p.settle) + 1):
+            if good[t] and cont[t + 1:t + p.settle].all():
+                return t
+        return None
+
+    t0 = settled_from(0)
+    if t0 is None:
+        return 0
+    # a frozen prefix (exact repeats) that ends in a jump is a placeholder, not a pose
+    while True:
+        t1 = t0 + 1
+        while t1 < min(lim, p.startup_max + 1) and good[t1] and np.array_equal(q[t1], q[t0]):
+            t1 += 1
+        if t1 - t0 < 2 or t1 >= min(lim, p.startup_max + 1) or not good[t1] or step[t1] <= thr:
+            return t0
+        nxt = settled_from(t1)
+        if nxt is None:
+            return t0
+        t0 = nxt
+
+
+def _slerp_fill(q: np.ndarray, lost: np.ndarray) -> np.ndarray:
+    """Replace ``lost`` samples of ``q (T, 4)`` by slerp between the nearest kept ones (edges hold)."""
+    out = q.copy()
+    idx = np.nonzero(~lost)[0]
+    miss = np.nonzero(lost)[0]
+    if len(idx) == 0 or len(miss) == 0:
+        return out
+    k = np.searchsorted(idx, miss)
+    lo, hi = idx[np.clip(k - 1, 0, len(idx) - 1)], idx[np.clip(k, 0, len(idx) - 1)]
+    a, b = q[lo], q[hi]
+    b = np.where(np.sum(a * b, -1, keepdims=True) < 0, -b, b)
+    t = np.where(hi > lo, (miss - lo) / np.maximum(hi - lo, 1), 0.0)
+    t = np.where(miss < idx[0], 1.0, t)         # before the first kept sample: hold it
+    out[miss] = cv.quat_slerp(a, b, t)
+    # keep the sign continuous with the sample before (shorter arc)
+    prev = np.clip(miss - 1, 0, None)
+    flip = np.sum(out[miss] * out[prev], -1) < 0
+    out[miss[flip]] *= -1
+    return out
+
+
+def _lerp_fill(x: np.ndarray, lost: np.ndarray) -> np.ndarray:
+    out = x.copy()
+    idx = np.nonzero(~lost)[0]
+    miss = np.nonzero(lost)[0]
+    if len(idx) == 0 or len(miss) == 0:
+        return out
+    for c in range(x.shape[1]):
+        out[miss, c] = np.interp(miss, idx, x[idx, c])
+    return out
+
+
+def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None, mag: np.ndarray | None = None,
+              *, valid: np.ndarray | None = None, names: tuple[str, ...] | None = None,
+              params: CleanParams | None = None, report: StreamReport | None = None) -> CleanedImu:
+    """Detect and repair start-up glitches, invalid samples and isolated outliers of an IMU stream.
+
+    Args:
+        quat: ``(T, S, 4)`` w x y z, sensor -> Xsens global.
+        acc: ``(T, S, 3)`` m/s², sensor frame, gravity included.
+        gyro, mag: ``(T, S, 3)`` rad/s / normalised, or None.
+        valid: optional ``(T, S)`` bool of samples already known good (False = lost).
+        names: sensor names for the report (default :data:`totalcap.sim.core.topology.TC_SENSORS` or ``sensor<i>``).
+        params: thresholds, :class:`CleanParams`.
+        report: a :class:`StreamReport` to fill in (default: a new one).
+
+    Returns:
+        :class:`CleanedImu` ``(quat, acc, gyro, mag, valid (T, S) bool, report)``: copies of the
+        inputs with flagged samples repaired (quaternions by slerp, vectors linearly, between the
+        nearest good samples of the same sensor; leading ones hold the first good sample);
+        ``valid`` is False on every repaired sample and every sample that was invalid on input.
+        Unflagged samples are bit-identical to the input.
+    """
+    p = params or CleanParams()
+    quat = np.asarray(quat)
+    acc = np.asarray(acc)
+    if quat.ndim != 3 or quat.shape[-1] != 4 or acc.shape != quat.shape[:2] + (3,):
+        raise ValueError(f"quat must be (T, S, 4) and acc (T, S, 3), got {quat.shape} and {acc.shape}")
+    T, S = quat.shape[:2]
+    for nm, x in (("gyro", gyro), ("mag", mag)):
+        if x is not None and np.shape(x) != (T, S, 3):
+            raise ValueError(f"{nm} must be ({T}, {S}, 3), got {np.shape(x)}")
+    if names is None:
+        names = TC_SENSORS if S == len(TC_SENSORS) else tuple(f"sensor{i + 1}" for i in range(S))
+    rep = report if report is not None else StreamReport()
+    thr = np.radians(p.jump_deg)
+    chans = {"quat": quat, "acc": acc, "gyro": gyro, "mag": mag}
+    out = {k: (None if v is None else np.array(v, copy=True)) for k, v in chans.items()}
+    if valid is not None and np.shape(valid) != (T, S):
+        raise ValueError(f"valid must be ({T}, {S}), got {np.shape(valid)}")
+    valid_out = np.ones((T, S), bool)
+
+    for s in range(S):
+        name = names[s]
+        q = np.asarray(quat[:, s], float)
+        # a vector channel with no finite value at all is absent (an export without gyro/mag), not lost
+        absent = [c for c in ("acc", "gyro", "mag") if chans[c] is not None and not np.isfinite(chans[c][:, s]).any()]
+        if absent:
+            rep.absent[name] = absent
+        with np.errstate(invalid="ignore"):
+            nq = np.linalg.norm(q, axis=-1)
+            bad_q = ~np.isfinite(nq) | (np.abs(nq - 1.0) > p.norm_tol)
+            if p.identity_invalid:
+                bad_q |= np.all(q == np.array([1.0, 0.0, 0.0, 0.0]), axis=-1)
+            if valid is not None:
+                lost = ~np.asarray(valid[:, s], bool)
+                if absent:   # the reader's flag also fires on the absent channel's NaN
+                    lost &= ~np.all([np.isfinite(np.asarray(chans[c][:, s], float)).all(-1)
+                                     for c in chans if chans[c] is not None and c not in absent], axis=0)
+                bad_q |= lost
+            bad = {"quat": bad_q}
+            for c, x in chans.items():
+                if c == "quat" or x is None:
+                    continue
+                v = np.asarray(x[:, s], float)
+                if c in absent:
+                    bad[c] = np.zeros(T, bool)
+                elif c == "acc":
+                    bad[c] = ~np.isfinite(v).all(-1) | np.all(v == 0, -1) | (np.abs(v) > p.acc_max).any(-1)
+                elif c == "gyro":
+                    bad[c] = ~np.isfinite(v).all(-1) | (np.abs(v) > p.gyro_max).any(-1)
+                else:
+                    bad[c] = ~np.isfinite(v).all(-1)
+        any_bad = np.any(list(bad.values()), axis=0)
+        qn = np.where(bad_q[:, None], np.nan, q / np.where(nq > 0, nq, 1.0)[:, None])
+        if bad_q.all():
+            rep.dead.append(name)
+            valid_out[:, s] = False
+            continue
+        spikes = {"quat": _quat_spikes(qn, ~bad_q, thr, p.max_run)}
+        floors = {"acc": p.acc_spike, "gyro": p.gyro_spike, "mag": p.mag_spike}
+        for c in ("acc", "gyro", "mag"):
+            if chans[c] is not None:
+                spikes[c] = np.zeros(T, bool) if c in absent else \
+                    _vector_spikes(np.asarray(chans[c][:, s], float), ~bad[c], floors[c], p.spike_k, p.max_run)
+        n0 = _startup(qn, ~any_bad & ~np.any(list(spikes.values()), axis=0), thr, p)
+        start = np.zeros(T, bool)
+        start[:n0] = True
+        if n0:
+            rep.startup[name] = int(n0)
+        inval = np.nonzero(any_bad & ~start)[0]
+        if len(inval):
+            rep.invalid[name] = [int(t) for t in inval]
+        outl = sorted((int(t), c) for c, m in spikes.items() for t in np.nonzero(m & ~start & ~bad[c])[0])
+        if outl:
+            rep.outliers[name] = outl
+        # jumps that stay: steps above the threshold between kept samples, after the start-up
+        kept = ~start & ~bad_q & ~spikes["quat"]
+        ki = np.nonzero(kept)[0]
+        if len(ki) > 1:
+            st = _angle(qn[ki[:-1]], qn[ki[1:]])
+            # a discontinuity: large, and `jump_ratio` times the steps around it (fast but
+            # smooth motion has neighbouring steps of the same size)
+            nb = median_filter(st, size=5, mode="nearest")
+            j = ki[1:][(st > thr) & (st > p.jump_ratio * nb)]
+            if len(j):
+                rep.jumps[name] = [int(t) for t in j]
+        fix_any = np.zeros(T, bool)
+        for c, x in out.items():
+            if x is None or c in absent:
+                continue
+            fix = start | bad[c] | spikes[c]
+            if not fix.any():
+                continue
+            src = qn if c == "quat" else np.asarray(chans[c][:, s], float)
+            keep = ~fix
+            if not keep.any():
+                continue
+            filled = _slerp_fill(np.nan_to_num(src), fix) if c == "quat" else _lerp_fill(np.nan_to_num(src), fix)
+            x[fix, s] = filled[fix].astype(x.dtype, copy=False)
+            fix_any |= fix
+        valid_out[:, s] = ~(fix_any | any_bad)
+        rep.repaired += int(fix_any.sum())
+    return CleanedImu(out["quat"], out["acc"], out["gyro"], out["mag"], valid_out, rep)
+
+
+def clean_imu_data(imu, params: CleanParams | None = None, report: StreamReport | None = None):
+    """:func:`clean_imu` on an :class:`totalcap.sim.formats.totalcapture.ImuData` (or anything with
+    ``names, quat, acc, gyro, mag, valid``) -> ``(cleaned ImuData, StreamReport)``."""
+    from dataclasses import replace
+
+    r = clean_imu(imu.quat, imu.acc, imu.gyro, imu.mag, valid=imu.valid, names=tuple(imu.names),
+                  params=params, report=report)
+    return replace(imu, quat=r.quat, acc=r.acc, gyro=r.gyro, mag=r.mag, valid=r.valid), r.report
+
+
+# ---------------------------------------------------------------------------
+# Lag between the IMU and the ground truth
+# ---------------------------------------------------------------------------
+@dataclass
+class LagEstimate:
+    """Result of :func:`estimate_lag`.
+
+    Attributes:
+        frames: the lag, frames: IMU frame ``j + frames`` is ground-truth frame ``j`` (both
+            streams indexed from their first frame, i.e. the ``'start'`` rule's offset).
+        subframe: the lag refined by a parabola through the correlation peak, frames (a lag
+            a whole frame cannot express; also any mechanical lag of the sensor, e.g. soft tissue).
+        corr: correlation of the angular speeds at that lag (1 = identical shape).
+        runner_up: the best correlation at any other lag (ambiguity when close to ``corr``).
+        curve: lag -> correlation over the lags searched.
+        method: ``'orientation'`` (``gt_ori``) or ``'positions'`` (segment directions of ``gt_pos``).
+        sensors: sensors used.
+    """
+
+    frames: int
+    subframe: float
+    corr: float
+    runner_up: float
+    curve: dict
+    method: str
+    sensors: tuple
+
+    def to_dict(self) -> dict:
+        return {"frames": int(self.frames), "subframe": round(float(self.subframe), 3), "corr": round(float(self.corr), 4),
+                "runner_up": round(float(self.runner_up), 4), "method": self.method,
+                "searched": [int(min(self.curve)), int(max(self.curve))], "sensors": list(self.sensors)}
+
+
+def angular_speed(quat: np.ndarray, fps: float = 60.0) -> np.ndarray:
+    """``quat (T, N, 4)`` w x y z -> angular speed ``(T-1, N)`` rad/s between consecutive frames
+    (NaN where either sample is non-finite)."""
+    q = np.asarray(quat, float)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = q / n
+        return _angle(q[:-1], q[1:]) * fps
+
+
+def direction_speed(vec: np.ndarray, fps: float = 60.0) -> np.ndarray:
+    """Directions ``(T, N, 3)`` (any length) -> their angular speed ``(T-1, N)`` rad/s. Rotation
+    about the direction itself is invisible."""
+    v = np.asarray(vec, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+        d = np.clip(np.sum(v[:-1] * v[1:], -1), -1.0, 1.0)
+        return np.arccos(d) * fps
+
+
+def segment_vectors(gt_pos: np.ndarray, bones: tuple[str, ...], joints: tuple[str, ...] = TC_JOINTS):
+    """Vectors that turn with each bone, from joint positions ``(T, J, 3)``: for a bone with
+    several children the vector between its last two (Hips: RightUpLeg -> LeftUpLeg, Spine3:
+    RightShoulder -> LeftShoulder), with one child the bone itself (joint -> child). Bones
+    without a child (Head, feet) have none. Returns ``(vectors (T, N, 3), bones used)``."""
+    pos = np.asarray(gt_pos, float)
+    vecs, used = [], []
+    for b in bones:
+        kids = [j for j in joints if TC_PARENTS.get(j) == b]
+        if len(kids) >= 2:
+            v = pos[:, joints.index(kids[-1])] - pos[:, joints.index(kids[-2])]
+        elif len(kids) == 1:
+            v = pos[:, joints.index(kids[0])] - pos[:, joints.index(b)]
+        else:
+            continue
+        vecs.append(v)
+        used.append(b)
+    return (np.stack(vecs, 1) if vecs else np.zeros((len(pos), 0, 3))), tuple(used)
+
+
+def _xcorr(a: np.ndarray, b: np.ndarray, lags, min_pairs: int) -> dict:
+    """Pooled correlation of per-series standardised ``a[j + L]`` and ``b[j]`` ((T, N) each) per lag."""
+    def z(x):
+        m = np.nanmean(x, 0)
+        s = np.nanstd(x, 0)
+        return (x - m) / np.where(s > 0, s, np.nan)
+
+    a, b = z(a), z(b)
+    out = {}
+    for L in lags:
+        lo, hi = max(0, -L), min(len(b), len(a) - L)
+        if hi - lo < 2:
+            continue
+        x, y = a[lo + L:hi + L], b[lo:hi]
+        m = np.isfinite(x) & np.isfinite(y)
+        if m.sum() < min_pairs:
+            continue
+        x, y = x[m], y[m]
+        x, y = x - x.mean(), y - y.mean()
+        den = np.sqrt((x * x).sum() * (y * y).sum())
+        out[int(L)] = float((x * y).sum() / den) if den > 0 else 0.0
+    return out
+
+
+def _smooth3(x: np.ndarray) -> np.ndarray:
+    """Centred 3-tap mean along time (NaN-propagating; edges keep their value)."""
+    y = x.copy()
+    y[1:-1] = (x[:-2] + x[1:-1] + x[2:]) / 3.0
+    return y
+
+
+def estimate_lag(imu_quat: np.ndarray, *, gt_ori: np.ndarray | None = None, gt_pos: np.ndarray | None = None,
+                 names: tuple[str, ...] = TC_SENSORS, valid: np.ndarray | None = None, max_lag: int = 10,
+                 search: str = "start", fps: float = 60.0) -> LagEstimate:
+    """Lag of the IMU stream behind the ground truth, by cross-correlating angular speeds.
+
+    Args:
+        imu_quat: ``(Ti, S, 4)`` w x y z (raw or cleaned; invalid samples are skipped).
+        gt_ori: ``(Tg, 21, 4)`` w x y z global bone rotations (any frame: only their change
+            counts), joints in ``TC_JOINTS`` order; preferred when given.
+        gt_pos: ``(Tg, 21, 3)`` joint positions (used without ``gt_ori``: segment directions,
+            see :func:`segment_vectors`; twist about a segment is invisible there).
+        names: the IMU's sensor names (mapped to bones by :data:`totalcap.sim.core.topology.SENSOR_BONE`).
+        valid: optional ``(Ti, S)`` bool.
+        max_lag: lags searched, frames, either side of each hypothesis.
+        search: ``'start'`` (lags around 0: the streams start together), ``'end'`` (around
+            ``Ti - Tg``: they end together) or ``'both'``.
+
+    Returns:
+        :class:`LagEstimate`; ``frames`` is always the start-referenced offset (IMU frame
+        ``j + frames`` = ground-truth frame ``j``), ready for ``align_streams(rule='auto')``
+        and ``load_sequence(lag_frames=...)`` with ``align='start'``.
+    """
+    q = np.array(imu_quat, float, copy=True)
+    if valid is not None:
+        q[~np.asarray(valid, bool)] = np.nan
+    sensors = [s for s in names if s in SENSOR_BONE]
+    if gt_ori is not None:
+        bones = tuple(SENSOR_BONE[s] for s in sensors)
+        g = angular_speed(np.asarray(gt_ori)[:, [TC_JOINTS.index(b) for b in bones]], fps)
+        method, used = "orientation", tuple(sensors)
+    elif gt_pos is not None:
+        vec, bones = segment_vectors(gt_pos, tuple(SENSOR_BONE[s] for s in sensors))
+        used = tuple(s for s in sensors if SENSOR_BONE[s] in bones)
+        g = direction_speed(vec, fps)
+        method = "positions"
+    else:
+        raise ValueError("estimate_lag needs gt_ori or gt_pos")
+    if not used:
+        raise ValueError("no sensor maps to a bone usable for the lag")
+    w = angular_speed(q[:, [list(names).index(s) for s in used]], fps)
+    d0 = {"start": [0], "end": [len(q) - (len(g) + 1)], "both": [0, len(q) - (len(g) + 1)]}.get(search)
+    if d0 is None:
+        raise ValueError(f"search must be 'start', 'end' or 'both', got {search!r}")
+    lags = sorted({c + k for c in d0 for k in range(-max_lag, max_lag + 1)})
+    # the same 3-tap smoothing of both (no shift): per-sample orientation noise dominates |ω|
+    w, g = _smooth3(w), _smooth3(g)
+    curve = _xcorr(w, g, lags, min_pairs=max(30, len(used) * 10))
+    if not curve:
+        raise ValueError("the streams overlap too little to estimate a lag")
+    best = max(curve, key=curve.get)
+    others = [v for k, v in curve.items() if abs(k - best) > 1]
+    sub = float(best)
+    if best - 1 in curve and best + 1 in curve:
+        ym, y0, yp = curve[best - 1], curve[best], curve[best + 1]
+        den = ym - 2 * y0 + yp
+        if den < 0:
+            sub = best + 0.5 * (ym - yp) / den
+    return LagEstimate(best, sub, curve[best], max(others) if others else float("nan"), curve, method, used)
+
+
+# ---------------------------------------------------------------------------
+# Alignment of streams of unequal length
+# ---------------------------------------------------------------------------
+@dataclass
+class Alignment:
+    """A common frame index over several streams.
+
+    Attributes:
+        rule: the rule used.
+        num_frames: ``T``, frames every stream has.
+        offsets: stream -> index in that stream of common frame 0.
+        lengths: stream -> its length.
+    """
+
+    rule: str
+    num_frames: int
+    offsets: dict
+    lengths: dict
+
+    @property
+    def slices(self) -> dict:
+        """stream -> ``slice`` of its frames that make the common index."""
+        return {s: slice(o, o + self.num_frames) for s, o in self.offsets.items()}
+
+    @property
+    def dropped(self) -> dict:
+        """stream -> (frames cut at the start, frames cut at the end)."""
+        return {s: (o, self.lengths[s] - o - self.num_frames) for s, o in self.offsets.items()}
+
+    def to_dict(self) -> dict:
+        return {"rule": self.rule, "num_frames": int(self.num_frames),
+                "offsets": {k: int(v) for k, v in self.offsets.items()},
+                "dropped": {k: [int(a), int(b)] for k, (a, b) in self.dropped.items()}}
+
+
+def align_streams(lengths: Mapping[str, int], rule: str = "start", lag: int | Mapping[str, int] | None = None,
+                  ref: str | None = None, report: StreamReport | None = None) -> Alignment:
+    """Align streams of unequal length to one frame index, by an explicit rule.
+
+    Stream ``s`` frame ``j + d_s`` is reference frame ``j``, with
+
+    * ``'start'``: ``d_s = lag_s`` (the first frames are the same instant);
+    * ``'end'``:   ``d_s = (L_s - L_ref) + lag_s`` (the last frames are);
+    * ``'auto'``:  ``d_s = lag_s`` where ``lag_s`` is *measured* (:func:`estimate_lag` with
+      ``search='both'`` returns the start-referenced offset); ``lag`` is required.
+
+    The result keeps the frames every stream has (``T = min(L_s - d_s) - max(-d_s)``).
+
+    Args:
+        lengths: stream name -> number of frames (e.g. ``{'gt': 4901, 'imu': 4903, 'video': 4900}``).
+        rule: ``'start'``, ``'end'`` or ``'auto'``.
+        lag: frames each stream lags the reference: an int applies to ``'imu'``, a mapping to the
+            streams it names; others 0. Positive = late.
+        ref: the reference stream (default ``'gt'`` when present, else the first).
+        report: a :class:`StreamReport` to record the lengths and the alignment in.
+
+    Returns:
+        :class:`Alignment` (``.slices``, ``.offsets``, ``.num_frames``, ``.dropped``).
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    lengths = {k: int(v) for k, v in lengths.items()}
+    if not lengths:
+        return Alignment(rule, 0, {}, {})
+    ref = ref or ("gt" if "gt" in lengths else next(iter(lengths)))
+    if ref not in lengths:
+        raise ValueError(f"reference stream {ref!r} not among {list(lengths)}")
+    if lag is None:
+        if rule == "auto":
+            raise ValueError("rule='auto' needs the measured lag: lag=estimate_lag(..., search='both').frames")
+        lags = {}
+    elif isinstance(lag, Mapping):
+        lags = {k: int(v) for k, v in lag.items()}
+        unknown = set(lags) - set(lengths)
+        if unknown:
+            raise ValueError(f"lag for unknown stream(s) {sorted(unknown)}")
+    else:
+        if "imu" not in lengths:
+            raise ValueError("an int lag applies to the 'imu' stream, which is not among the lengths")
+        lags = {"imu": int(lag)}
+    L0 = lengths[ref]
+    d = {s: (L - L0 if rule == "end" else 0) + lags.get(s, 0) for s, L in lengths.items()}
+    lo = max(-v for v in d.values())
+    hi = min(L - d[s] for s, L in lengths.items())
+    T = max(0, hi - lo)
+    al = Alignment(rule, T, {s: lo + d[s] for s in lengths}, lengths)
+    if report is not None:
+        report.lengths.update(lengths)
+        report.alignment = al.to_dict()
+    return al
+
+
+# ---------------------------------------------------------------------------
+# One call for a dataset reader
+# ---------------------------------------------------------------------------
+def prepare_streams(lengths: Mapping[str, int], *, imu=None, gt_ori: np.ndarray | None = None,
+                    gt_pos: np.ndarray | None = None, rule: str = "start", lag: int = 0, clean: bool = True,
+                    params: CleanParams | None = None, max_lag: int = 10, fps: float = 60.0):
+    """Clean the IMU stream, measure its lag (``rule='auto'``) and align every stream.
+
+    Args:
+        lengths: stream -> frames in its file (``'gt'``, ``'gt_ori'``, ``'imu'``, ``'video'``).
+        imu: the whole IMU stream (an ``ImuData``: ``names, quat, acc, gyro, mag, valid``) or None.
+        gt_ori, gt_pos: the whole ground truth (for the lag), ``(Tg, 21, 4)`` / ``(Tg, 21, 3)``.
+        rule: ``'start'``, ``'end'`` (with ``lag`` frames of IMU lag on top) or ``'auto'`` (the
+            IMU lag measured against ``gt_ori``, else ``gt_pos``, among the ``'start'`` and ``'end'``
+            hypotheses ± ``max_lag``; other streams follow ``'start'``; without ground truth or
+            IMU, ``'start'`` with ``lag``, and a note says so).
+        clean: run :func:`clean_imu` (start-up glitches, outliers, invalid samples).
+
+    Returns:
+        ``(Alignment, imu (cleaned, still whole: slice it with alignment.slices['imu']), StreamReport)``.
+    """
+    report = StreamReport()
+    if imu is not None and clean:
+        imu, report = clean_imu_data(imu, params, report)
+    lags = {"imu": int(lag)} if "imu" in lengths else {}
+    if rule == "auto":
+        if imu is None or "imu" not in lengths or (gt_ori is None and gt_pos is None):
+            report.notes.append("alignment 'auto' needs the IMU and the ground truth: aligned by 'start'"
+                                f"{f' with lag {lag}' if lag else ''} instead")
+            rule = "start"
+        else:
+            try:
+                est = estimate_lag(imu.quat, gt_ori=gt_ori, gt_pos=None if gt_ori is not None else gt_pos,
+                                   names=tuple(imu.names), valid=imu.valid, max_lag=max_lag, search="both", fps=fps)
+            except ValueError as e:
+                report.notes.append(f"alignment 'auto': no lag measured ({e}): aligned by 'start'")
+                rule = "start"
+            else:
+                report.lag = est.to_dict()
+                lags = {"imu": est.frames}
+    al = align_streams(lengths, rule, lags, report=report)
+    return al, imu, report
