@@ -13,7 +13,7 @@ and the ratio physics / kinematic (target <= 1.5).
 6 s from 2.5 s, and the real walks in ``../shared/data/bvh`` if present, whole): tracking error,
 fall, stance-foot skate, floor penetration, mean residual force (N and % of body weight), and the
 heel-strike peak ratios physics / kinematic of the foot and shank accelerometers over the
-reference's landings (:func:`totalcap.sim.studio.physics.heel_strike_ratios`, mean of the two sides), the number
+reference's landings (:func:`heel_strike.heel_strike_ratios`, mean of the two sides), the number
 of landings, the simulated touchdowns outside them (``extra_touchdowns``: bounces, brushes) and
 the frames with neither simulated foot on the floor (``airborne_frames``).
 ``--table --root-weight W`` plays with ``PhysicsConfig(root_weight=W)`` (0: the plain
@@ -27,7 +27,7 @@ compares them with a real Xsens tibia sensor); and the peaks outside every landi
 (:func:`outside_landings`: physics spikes, most of them at toe-offs on the mocap walks).
 ``--shapes`` prints the same figures on the other subject shapes (:func:`shapes_table`).
 ``--table --rates`` adds a table of the heel-strike ratios at output rates of 60-960 Hz
-(:func:`totalcap.sim.studio.physics.accelerometer_traces_at`: physics as the strap-down output of its substeps,
+(:func:`heel_strike.accelerometer_traces_at`, ``benchmarks/heel_strike.py``: physics as the strap-down output of its substeps,
 kinematic playback as that of the C² spline through its frames); ``--substeps N`` plays with
 ``PhysicsConfig(substeps=N)`` (the default is 48 at 60 fps; 16: the timestep of the controller,
 960 Hz), to see which figures depend on it.
@@ -40,22 +40,19 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))      # heel_strike.py, the diagnostics
 
 import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 import numpy as np  # noqa: E402
 
 
 def _motion(path, skel, frames):
-    from totalcap.sim.studio.retarget import prepare_motion
+    from totalcap.sim.studio.sources import load_motion
 
     if path:
-        from totalcap.sim.formats.bvh import read_bvh
-
-        m, _ = prepare_motion(read_bvh(path), skel)
+        m, _ = load_motion(path, skel)
     else:
-        from totalcap.sim.studio.motions.walking import walking
-
-        m = walking(skel, np.random.default_rng(0), seconds=frames / 60.0 + 3.0)
+        m, _ = load_motion("procedural:walking", skel, seed=0, seconds=frames / 60.0 + 3.0)
         m = m.slice(m.num_frames - frames, m.num_frames)     # past the T-pose hold: walking
     return m.slice(0, min(frames, m.num_frames))
 
@@ -84,25 +81,18 @@ RATES = (60.0, 120.0, 240.0, 480.0, 960.0)
 
 def table(landings: bool = False, root_weight: float | None = None, rates: bool = False,
           substeps: int | None = None) -> None:
+    from heel_strike import accelerometer_traces_at
     from totalcap.sim.studio.humanoid import compile_humanoid
-    from totalcap.sim.studio.motions import library
-    from totalcap.sim.studio.physics import (
-        PhysicsConfig,
-        PhysicsTrackingError,
-        accelerometer_traces_at,
-        landing_windows,
-        reference_landings,
-    )
+    from totalcap.sim.studio.sources import load_motion
+    from totalcap.sim.studio.physics import PhysicsConfig, PhysicsTrackingError, landing_windows, reference_landings
 
     skel = compile_humanoid().skeleton
-    walks = {n: m.slice(150, 510) for n, m in library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()}
+    walks = {n: load_motion(f"procedural:{n}", skel, seed=0, seconds=8.5)[0].slice(150, 510)
+             for n in ("walking1", "walking2", "walking3")}
     data = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh"
     for name in REAL_WALKS:
         if (data / name).is_file():
-            from totalcap.sim.formats.bvh import read_bvh
-            from totalcap.sim.studio.retarget import prepare_motion
-
-            walks[name[:-4]] = prepare_motion(read_bvh(data / name), skel)[0]
+            walks[name[:-4]] = load_motion(data / name, skel)[0]
     print("| walk | frames | tracking_error_mm | fell | foot_skate_mm | ground_penetration_max_mm | "
           "residual_force_mean_n (% weight) | heel strike foot / shank | landings | extra touchdowns | "
           "airborne frames | heel lift frames |")
@@ -159,11 +149,10 @@ def shapes_table(substeps: int | None = None) -> None:
     shape's own skeleton, for tall_slim, heavy_male and petite_slim) and the real walks retargeted
     onto every shape of :data:`totalcap.sim.studio.humanoid.SUBJECT_SHAPES` (what the slow tests
     ``-k "fast_walk or other_shapes"`` assert)."""
-    from totalcap.sim.formats.bvh import read_bvh
+    from heel_strike import accelerometer_traces
     from totalcap.sim.studio.humanoid import SUBJECT_SHAPES, compile_humanoid
-    from totalcap.sim.studio.motions import library
-    from totalcap.sim.studio.physics import PhysicsConfig, PhysicsTrackingError, accelerometer_traces
-    from totalcap.sim.studio.retarget import prepare_motion
+    from totalcap.sim.studio.physics import PhysicsConfig, PhysicsTrackingError
+    from totalcap.sim.studio.sources import load_motion
 
     cfg = PhysicsConfig(**({} if substeps is None else {"substeps": substeps}))
     data = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh"
@@ -175,8 +164,7 @@ def shapes_table(substeps: int | None = None) -> None:
     for name, shape, path in runs:
         sh = SUBJECT_SHAPES[shape]
         skel = compile_humanoid(sh).skeleton
-        mo = (prepare_motion(read_bvh(path), skel)[0] if path is not None
-              else library(7, 8.0, skel, names=["walking3"])["walking3"])
+        mo = load_motion("procedural:walking3" if path is None else path, skel, seed=7, seconds=8.0)[0]
         try:
             kin, phys, pb = accelerometer_traces(mo, SENSORS, sh, cfg)
         except PhysicsTrackingError as e:
@@ -190,7 +178,7 @@ def _issue_cells(r: dict, kin: np.ndarray, phys: np.ndarray, pb) -> str:
     """The table cells both tables share, from the summary ``r`` and the :data:`SENSORS` traces:
     tracking, fell, skate, penetration, residual (N and % weight), heel strike foot / shank (mean
     of the two sides), landings, extra touchdowns."""
-    from totalcap.sim.studio.physics import heel_strike_ratios
+    from heel_strike import heel_strike_ratios
 
     hs = heel_strike_ratios(kin, phys, pb.log, (0, 0, 1, 1))
     return (f"{r['tracking_error_mm']:.1f} | {'yes' if r['fell'] else 'no'} | {r['foot_skate_mm']:.1f} | "

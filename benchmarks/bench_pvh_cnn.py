@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     views = 1
     if not args.model:
         model = VolumetricPoseNet(args.n).eval()
-    elif args.model == "bundled" or "cnn" in torch.load(_model_file(args.model), map_location="cpu", weights_only=False):
+    elif args.model == "bundled" or "cnn" in torch.load(_model_file(args.model), map_location="cpu", weights_only=True):
         from totalcap.estimator.model import TotalCaptureModel
 
         whole = TotalCaptureModel.load(args.model)

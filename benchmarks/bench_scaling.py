@@ -26,13 +26,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
 from totalcap.sim.studio.engines import LocalEngine, RayEngine, import_ray  # noqa: E402
-from totalcap.sim.studio.generate import GenerateConfig, plan_shards  # noqa: E402
+from totalcap.sim.studio.generate import GenerateConfig, plan_shards, run_shard  # noqa: E402
 
 
 def _run(engine, cfg, shards) -> tuple[float, int]:
     frames, failed = [], []
     t0 = time.perf_counter()
-    engine.run(cfg, shards, frames.append, lambda s, e=None: failed.append((s, e)) if e is not None else None)
+    engine.run(cfg, shards, frames.append, lambda s, e=None: failed.append((s, e)) if e is not None else None,
+               run_shard=run_shard)
     dt = time.perf_counter() - t0
     if failed:
         raise SystemExit(f"shards failed: {failed}")

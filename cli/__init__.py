@@ -2,8 +2,13 @@
 
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their command runs, so
-``totalcap --help`` is fast. A :class:`totalcap.sim.core.errors.UserError` prints its message to
-stderr and exits with status 2, with no traceback.
+``totalcap --help`` is fast.
+
+Errors: a bad option value (argparse) or a :class:`totalcap.sim.core.errors.UserError` prints one
+line to stderr and exits with status 2, with no traceback (``totalcap --debug COMMAND ...`` shows
+the traceback of a UserError too). Any other exception is a bug and keeps its traceback. The
+output options named in :data:`OUTPUTS` are checked (:mod:`totalcap.sim.core.outputs`) before a
+command starts its work.
 """
 from __future__ import annotations
 
@@ -25,12 +30,33 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "study": ("totalcap.cli.commands.study", "ablations (cameras, PVH resolution, training volume) and noise-robustness curves"),
 }
 
+# name -> ((argument dest, "dir" | "file"), ...): what each command writes, checked before it runs
+# (``pvh`` checks its own .npz / .ply names, which it derives from --out)
+OUTPUTS: dict[str, tuple[tuple[str, str], ...]] = {
+    "demo": (("out", "dir"),),
+    "motions": (("out", "dir"),),
+    "generate": (("out", "dir"),),
+    "import-xsens": (("out", "dir"),),
+    "mattes": (("out", "dir"),),
+    "train": (("out", "dir"),),
+    "evaluate": (("json", "file"),),
+    "study": (("out", "dir"),),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error message (no usage block): ``totalcap CMD: error: ...``."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="totalcap", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="totalcap", description=__doc__.splitlines()[0])
     from totalcap.sim import __version__
 
     parser.add_argument("--version", action="version", version=f"totalcap {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an input error too")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (mod, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
@@ -39,25 +65,47 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def check_outputs(command: str, args: argparse.Namespace) -> None:
+    """Check the output options of ``command`` (see :data:`OUTPUTS`); raises UserError."""
+    from totalcap.sim.core.outputs import check_output_dir, check_output_file
+
+    for dest, kind in OUTPUTS.get(command, ()):
+        value = getattr(args, dest, None)
+        if value is not None:
+            (check_output_dir if kind == "dir" else check_output_file)(value, "--" + dest.replace("_", "-"))
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit status (0 done, 2 a user error, 130 interrupted)."""
     from totalcap.sim.core.errors import UserError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     cmd = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only=cmd if cmd in COMMANDS else None)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:          # --help, --version, or a bad option (one line printed already)
+        return e.code if isinstance(e.code, int) else 2
     if args.command is None:
         parser.print_help()
         return 0
     mod = importlib.import_module(COMMANDS[args.command][0])
     try:
+        check_outputs(args.command, args)
         return int(mod.run(args) or 0)
     except UserError as e:
-        print(f"totalcap {args.command}: error: {e}", file=sys.stderr)
+        if args.debug:
+            raise
+        print(f"totalcap {args.command}: error: {_one_line(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"totalcap {args.command}: interrupted; finished outputs are kept", file=sys.stderr)
         return 130
+
+
+def _one_line(message: str) -> str:
+    """A message on one line (a multi-line one is joined with '; ')."""
+    return "; ".join(part.strip() for part in message.splitlines() if part.strip()) or "(no message)"
 
 
 if __name__ == "__main__":

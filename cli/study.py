@@ -216,7 +216,7 @@ class _SplitEngine:
         self.sequences = None if sequences is None else {s.lower() for s in sequences}
         self.progress = progress
 
-    def run(self, cfg, shards, progress, finished):
+    def run(self, cfg, shards, progress, finished, run_shard=None):
         from totalcap.sim.studio.engines import LocalEngine
 
         todo = [s for s in shards if self.sequences is None or s.seq.lower() in self.sequences]
@@ -227,7 +227,7 @@ class _SplitEngine:
             bar = tqdm(total=sum(s.frames for s in todo), unit="frame", desc=f"generate {Path(cfg.out).name}",
                        leave=False)
         try:
-            LocalEngine(1).run(cfg, todo, bar.update if bar is not None else None, finished)
+            LocalEngine(1).run(cfg, todo, bar.update if bar is not None else None, finished, run_shard=run_shard)
         finally:
             if bar is not None:
                 bar.close()
@@ -446,6 +446,28 @@ _PLANNERS = {"cameras": _camera_levels, "pvh-resolution": _pvh_levels, "train-vo
              "imu-noise": _noise_levels, "matte-noise": _noise_levels}
 
 
+def _level_row(level, head: str, out: Path, path: Path, key: dict, log) -> dict:
+    """One level of a study: its result JSON ``path`` (computed now, or read back when an
+    earlier run with the same ``key`` wrote it) summed up as a row of the summary document."""
+    if path.exists():
+        doc = json.loads(path.read_text())
+        if doc.get("study", {}).get("key") != key:
+            raise UserError(f"{path} holds a result of another model, dataset or setting; use another --out "
+                            "or delete it")
+        log(f"{head}: done before ({path})")
+    else:
+        log(f"{head}: running")
+        doc = level.compute()
+        doc["study"] = {"key": key, "id": level.id, "x": level.x, "label": level.label, **level.info}
+        save_json(path, doc)
+    entry = {"id": level.id, "x": level.x, "label": level.label, "frames": doc.get("frames"),
+             "result": str(path.relative_to(out)), **level.info}
+    for metric in METRICS:
+        entry[metric] = {r: (doc[metric].get(r) or {}).get("mean") for r in ROWS}
+    log(f"{head}: " + ", ".join(f"{r} {_mm(entry['mpjpe_mm'][r])}" for r in ROWS) + " (MPJPE mm)")
+    return entry
+
+
 def run_study(what: str, data, model="bundled", out="study", *, levels=None, epochs_scale: float = 1.0,
               device: str | None = None, train_data=None, max_frames: int | None = None, split: str = "test",
               progress: bool = True, log=print) -> dict:
@@ -486,28 +508,9 @@ def run_study(what: str, data, model="bundled", out="study", *, levels=None, epo
         key_base["epochs_scale"] = float(epochs_scale)
     if what in NOISE_BASE:
         key_base["max_frames"] = max_frames
-    rows = []
-    for i, level in enumerate(plan, 1):
-        path = out / what / f"{level.id}.json"
-        key = {**key_base, "level": level.id, "info": level.info}
-        head = f"[{what} {i}/{len(plan)}] {level.label}"
-        if path.exists():
-            doc = json.loads(path.read_text())
-            if doc.get("study", {}).get("key") != key:
-                raise UserError(f"{path} holds a result of another model, dataset or setting; use another --out "
-                                "or delete it")
-            log(f"{head}: done before ({path})")
-        else:
-            log(f"{head}: running")
-            doc = level.compute()
-            doc["study"] = {"key": key, "id": level.id, "x": level.x, "label": level.label, **level.info}
-            save_json(path, doc)
-        entry = {"id": level.id, "x": level.x, "label": level.label, "frames": doc.get("frames"),
-                 "result": str(path.relative_to(out)), **level.info}
-        for metric in METRICS:
-            entry[metric] = {r: (doc[metric].get(r) or {}).get("mean") for r in ROWS}
-        rows.append(entry)
-        log(f"{head}: " + ", ".join(f"{r} {_mm(entry['mpjpe_mm'][r])}" for r in ROWS) + " (MPJPE mm)")
+    rows = [_level_row(level, f"[{what} {i}/{len(plan)}] {level.label}", out, out / what / f"{level.id}.json",
+                       {**key_base, "level": level.id, "info": level.info}, log)
+            for i, level in enumerate(plan, 1)]
     summary = {"what": what, "title": TITLES[what], "x_label": X_LABELS[what], "data": str(data),
                "model": str(ctx.model_path), "split": split, "rows": list(ROWS), "levels": rows,
                "notes": _NOTES[what]}

@@ -24,20 +24,26 @@ def select_sequences(root, split: str = "test", subjects=None):
     """SequenceRefs of ``root``: ``split='test'`` (walking2, freestyle3, acting3 of every subject) or ``'all'``."""
     from totalcap.sim.formats.totalcapture import discover
 
-    refs = discover(root)
-    if not refs:
+    found = discover(root)
+    if not found:
         raise UserError(f"{root}: no TotalCapture sequence found (expected S<n>/<sequence>/ folders or the "
                         "archives' modality folders)")
+    if split not in ("test", "all"):
+        raise UserError(f"--split must be 'test' or 'all', got {split!r}")
+    refs = found
+    if subjects:
+        want = {s.strip().lower() for s in subjects}
+        refs = [r for r in refs if r.subject.lower() in want]
+        if not refs:
+            have = sorted({r.subject for r in found}, key=lambda s: (len(s), s))
+            raise UserError(f"{root}: no subject {', '.join(subjects)} (subjects there: {', '.join(have)})")
+    pool = refs
     if split == "test":
         refs = [r for r in refs if r.seq.lower() in TEST_SEQUENCES]
-    elif split != "all":
-        raise UserError(f"--split must be 'test' or 'all', got {split!r}")
-    if subjects:
-        want = {s.lower() for s in subjects}
-        refs = [r for r in refs if r.subject.lower() in want]
-    if not refs:
-        raise UserError(f"{root}: no sequence in the {split!r} split (sequences there: "
-                        f"{', '.join(sorted({r.seq for r in discover(root)}))}); try --split all")
+    if not refs:                 # only the 'test' split can leave none here
+        where = f" of {', '.join(subjects)}" if subjects else ""
+        raise UserError(f"{root}: no sequence{where} in the 'test' split ({', '.join(TEST_SEQUENCES)}; sequences "
+                        f"there: {', '.join(sorted({r.seq for r in pool}))}); try --split all")
     return refs
 
 
@@ -94,13 +100,14 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
     """Run the model on the split of ``root`` (one dataset root or a list of them) and return the
     JSON document (see the module docstring).
 
-    Streams are cleaned and aligned on loading (:func:`totalcap.sim.formats.totalcapture.load_sequence`
-    with ``clean=True``): ``align='auto'`` measures the IMU lag against the ground truth,
+    Streams are cleaned and aligned on loading
+    (:func:`totalcap.sim.preprocess.streams.load_clean_sequence`): ``align='auto'`` measures the IMU
+    lag against the ground truth,
     ``'start'`` / ``'end'`` align the first / last frames. What was found per sequence is
     logged and stored under ``sequences[key]['streams']``. ``floor_contact`` overrides the model's
     ``EstimatorConfig.floor_contact`` (None: keep it).
     """
-    from totalcap.sim.formats.totalcapture import load_sequence
+    from totalcap.sim.preprocess.streams import load_clean_sequence
 
     from totalcap.estimator.pvh import PVHCache
 
@@ -125,7 +132,7 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
     outputs = []
     for r in roots:
         for ref in select_sequences(r, split, subjects):
-            seq = load_sequence(r, ref.subject, ref.seq, align=align, clean=True)
+            seq = load_clean_sequence(r, ref.subject, ref.seq, align=align)
             names = [c.name for c in (seq.cameras or [])]
             cams = parse_cameras(cameras, names) if seq.cameras else None
             out = run_sequence(model, seq, cameras=cams, cache=PVHCache(Path(r) / ".pvh_cache"), progress=progress)

@@ -62,8 +62,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.interpolation import slerp_at
 from totalcap.sim.core.skeleton import Skeleton, forward_kinematics, local_from_global
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
+from totalcap.sim.formats.totalcapture import imu_calibration_to_internal, imu_calibration_to_vicon
 
 INTERPOLATED_CHAINS: tuple[tuple[str, str], ...] = (("Hips", "Spine3"), ("Spine3", "Head"))
 """(ancestor, descendant) bone pairs: joints strictly between them are slerped."""
@@ -71,8 +73,6 @@ INTERPOLATED_CHAINS: tuple[tuple[str, str], ...] = (("Hips", "Spine3"), ("Spine3
 ROOT_FALLBACK: tuple[str, ...] = ("Spine3",)
 """Bones whose rotation the root takes when it has no sensor, first available wins."""
 
-_Q_Y2Z = cv.mat_to_quat(cv.YUP_TO_ZUP)
-_Q_Z2Y = cv.quat_conj(_Q_Y2Z)
 
 
 def calibration_from_vicon(q_ref: np.ndarray, q_ib: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,12 +80,12 @@ def calibration_from_vicon(q_ref: np.ndarray, q_ib: np.ndarray) -> tuple[np.ndar
     -> the internal one: ``R_ref_int = YUP_TO_ZUP R_ref``, ``R_ib_int = YUP_TO_ZUP R_ib``, so that
     ``G = R_ref_int R_imu R_ib_intᵀ`` is the bone rotation in the Z-up frame (what
     ``load_sequence`` returns as ``calib_ref`` / ``calib_bone``)."""
-    return cv.quat_mul(_Q_Y2Z, q_ref), cv.quat_mul(_Q_Y2Z, q_ib)
+    return imu_calibration_to_internal(q_ref), imu_calibration_to_internal(q_ib)
 
 
 def calibration_to_vicon(q_ref: np.ndarray, q_ib: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`calibration_from_vicon` (for writing calib_imu_ref / calib_imu_bone files)."""
-    return cv.quat_mul(_Q_Z2Y, q_ref), cv.quat_mul(_Q_Z2Y, q_ib)
+    return imu_calibration_to_vicon(q_ref), imu_calibration_to_vicon(q_ib)
 
 
 def _qz(psi) -> np.ndarray:
@@ -156,20 +156,12 @@ def fill_gaps(quat: np.ndarray, valid: np.ndarray | None = None, acc: np.ndarray
     q[lost] = np.nan
     good = ~lost
     q[good] = cv.quat_normalize(q[good])
-    t = np.arange(T)
     for s in range(S):
         idx = np.nonzero(good[:, s])[0]
-        if len(idx) == 0 or len(idx) == T:
-            continue
-        qs = cv.quat_fix_sign(q[idx, s])
-        miss = np.nonzero(lost[:, s])[0]
-        k = np.clip(np.searchsorted(idx, miss), 1, max(len(idx) - 1, 1))
-        if len(idx) == 1:
-            q[miss, s] = qs[0]
-            continue
-        i0, i1 = idx[k - 1], idx[k]
-        w = np.clip((t[miss] - i0) / (i1 - i0), 0.0, 1.0)
-        q[miss, s] = cv.quat_slerp(qs[k - 1], qs[k], w)
+        if 0 < len(idx) < T:
+            # one continuous sign along the kept samples, so the filled ones follow it
+            miss = np.nonzero(lost[:, s])[0]
+            q[miss, s] = slerp_at(idx, cv.quat_fix_sign(q[idx, s]), miss)
     return q, lost
 
 
@@ -586,6 +578,86 @@ def _subject_skeleton(seq, calib: slice, bone_lengths: str, height: float):
     return default_skeleton(height).subset(list(TC_JOINTS)), f"default skeleton scaled to {height:.2f} m"
 
 
+def _imu_streams(seq) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``quat (T, 13, 4)``, ``acc (T, 13, 3)`` or None and ``valid (T, 13)`` or None of
+    ``seq.imu``, in :data:`TC_SENSORS` order, cut to the ground truth's length when shorter."""
+    imu = seq.imu
+    quat = np.asarray(imu.quat, float)
+    T = quat.shape[0]
+    gt_pos = getattr(seq, "gt_pos", None)
+    if gt_pos is not None:
+        T = min(T, len(gt_pos))
+    quat = quat[:T]
+    acc = None if getattr(imu, "acc", None) is None else np.asarray(imu.acc)[:T]
+    valid = None
+    if getattr(imu, "valid", None) is not None:
+        # a sample with a finite quaternion but a NaN in another channel is a sample without that
+        # channel (an export lacking gyro/mag), not a lost one; lost samples are the flagged rest
+        others = [np.asarray(x)[:T] for x in (imu.acc, imu.gyro, imu.mag) if x is not None]
+        partial = np.isfinite(quat).all(-1) & ~np.all([np.isfinite(x).all(-1) for x in others], axis=0) \
+            if others else np.zeros(quat.shape[:2], bool)
+        valid = np.asarray(imu.valid)[:T] | partial
+    sensors = tuple(getattr(imu, "names", TC_SENSORS))
+    if set(sensors) != set(TC_SENSORS):
+        raise ValueError(f"sequence IMU names {sensors} are not the 13 TotalCapture sensors")
+    order = [sensors.index(s) for s in TC_SENSORS]
+    quat = quat[:, order]
+    valid = None if valid is None else valid[:, order]
+    acc = None if acc is None else acc[:, order]
+    return quat, acc, valid
+
+
+def _sequence_calibration(seq, filled: np.ndarray, calib: slice, calibration: str, pose, heading, facing,
+                          info: dict):
+    """``(q_ref, q_ib, residual_deg or None)`` for :func:`estimate_sequence`'s ``calibration``
+    rule, from the files (checked against the ground truth of the ``calib`` frames when there is
+    one) or estimated from the pose; what was done goes into ``info``."""
+    gt_ori = getattr(seq, "gt_ori", None)
+    have_files = getattr(seq, "calib_ref", None) is not None and getattr(seq, "calib_bone", None) is not None
+    bones = [TC_JOINTS.index(SENSOR_BONE[s]) for s in TC_SENSORS]
+    if calibration == "files" or (calibration == "auto" and have_files):
+        if not have_files:
+            raise ValueError("calibration='files' but the sequence has no calibration files")
+        q_ref, q_ib = np.asarray(seq.calib_ref, float), np.asarray(seq.calib_bone, float)
+        info["calibration"] = "files (calib_imu_ref, calib_imu_bone)"
+        if gt_ori is not None:
+            # check the files against the ground truth of the calibration frames
+            gt_b = np.asarray(gt_ori, float)[calib][:, bones]
+            ang = cv.quat_angle(bone_rotations(filled[calib], q_ref, q_ib), gt_b)
+            res_files = np.degrees(np.sqrt(np.nanmean(ang**2, axis=0)))
+            info["calib_files_residual_deg"] = {s: round(float(v), 3) for s, v in zip(TC_SENSORS, res_files)}
+            if np.nanmax(res_files) > 10.0:
+                warnings.warn(f"the calibration files disagree with the ground truth of the first {calib.stop} "
+                              f"frames by up to {np.nanmax(res_files):.1f}° (calibration='pose' estimates it from "
+                              "the ground truth instead)", stacklevel=3)
+        return q_ref, q_ib, None
+    if calibration in ("pose", "auto"):
+        gt_calib = None if gt_ori is None else np.asarray(gt_ori, float)[calib][:, bones]
+        r = _calibrate(filled[calib], gt_calib, pose, heading, imu_motion=filled, facing=facing)
+        info["calibration"] = f"estimated from the first {calib.stop} frames"
+        info.update({f"calib_{k}": v for k, v in r["info"].items()})
+        return r["q_ref"], r["q_ib"], r["residual_deg"]
+    raise ValueError(f"calibration must be 'auto', 'files' or 'pose', got {calibration!r}")
+
+
+def _root_trajectory(root, gt_pos, T: int, info: dict) -> np.ndarray:
+    """``(T, 3)`` metres, Z up, for :func:`estimate_sequence`'s ``root`` rule; its source goes into ``info``."""
+    if isinstance(root, str) and root == "auto":
+        root = "gt" if gt_pos is not None else None
+    if isinstance(root, str) and root == "gt":
+        if gt_pos is None:
+            raise ValueError("root='gt' but the sequence has no ground truth")
+        root_pos, info["root"] = np.asarray(gt_pos, float)[:T, TC_JOINTS.index("Hips")], "ground truth"
+    elif root is None:
+        root_pos, info["root"] = np.zeros((T, 3)), "origin (root-relative only)"
+    else:
+        root_pos = np.asarray(root, float)[:T]
+        if root_pos.shape != (T, 3):
+            raise ValueError(f"root trajectory must be ({T}, 3), got {root_pos.shape}")
+        info["root"] = "external trajectory"
+    return root_pos
+
+
 def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str = "tpose",
                       calib_seconds: float = 1.0, bone_lengths: str = "auto", height: float = 1.75,
                       heading: float | None = None, facing: float = 0.0, skeleton: Skeleton | None = None,
@@ -614,83 +686,21 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
     Returns:
         :class:`InertialResult`, with ``errors`` when the sequence has ground-truth positions.
     """
-    imu = seq.imu
-    quat = np.asarray(imu.quat, float)
-    T = quat.shape[0]
     gt_pos = getattr(seq, "gt_pos", None)
-    gt_ori = getattr(seq, "gt_ori", None)
-    if gt_pos is not None:
-        T = min(T, len(gt_pos))
-    quat = quat[:T]
-    acc = None if getattr(imu, "acc", None) is None else np.asarray(imu.acc)[:T]
-    valid = None
-    if getattr(imu, "valid", None) is not None:
-        # a sample with a finite quaternion but a NaN in another channel is a sample without that
-        # channel (an export lacking gyro/mag), not a lost one; lost samples are the flagged rest
-        others = [np.asarray(x)[:T] for x in (imu.acc, imu.gyro, imu.mag) if x is not None]
-        partial = np.isfinite(quat).all(-1) & ~np.all([np.isfinite(x).all(-1) for x in others], axis=0) \
-            if others else np.zeros(quat.shape[:2], bool)
-        valid = np.asarray(imu.valid)[:T] | partial
+    quat, acc, valid = _imu_streams(seq)
+    T = quat.shape[0]
     fps = float(getattr(seq, "fps", 60.0) or 60.0)
     calib = slice(0, max(1, int(round(calib_seconds * fps))))
     info: dict = {}
-
-    sensors = tuple(getattr(imu, "names", TC_SENSORS))
-    if set(sensors) != set(TC_SENSORS):
-        raise ValueError(f"sequence IMU names {sensors} are not the 13 TotalCapture sensors")
-    order = [sensors.index(s) for s in TC_SENSORS]
-    quat = quat[:, order]
-    valid = None if valid is None else valid[:, order]
-    acc = None if acc is None else acc[:, order]
     if getattr(seq, "streams", None) is not None:
         info["streams"] = seq.streams.to_dict()
     filled, lost = fill_gaps(quat, valid, acc, drop_repeats=drop_repeats)
-
-    have_files = getattr(seq, "calib_ref", None) is not None and getattr(seq, "calib_bone", None) is not None
-    residual = None
-    if calibration == "files" or (calibration == "auto" and have_files):
-        if not have_files:
-            raise ValueError("calibration='files' but the sequence has no calibration files")
-        q_ref, q_ib = np.asarray(seq.calib_ref, float), np.asarray(seq.calib_bone, float)
-        info["calibration"] = "files (calib_imu_ref, calib_imu_bone)"
-        if gt_ori is not None:
-            # check the files against the ground truth of the calibration frames
-            gt_b = np.asarray(gt_ori, float)[calib][:, [TC_JOINTS.index(SENSOR_BONE[s]) for s in TC_SENSORS]]
-            ang = cv.quat_angle(bone_rotations(filled[calib], q_ref, q_ib), gt_b)
-            res_files = np.degrees(np.sqrt(np.nanmean(ang**2, axis=0)))
-            info["calib_files_residual_deg"] = {s: round(float(v), 3) for s, v in zip(TC_SENSORS, res_files)}
-            if np.nanmax(res_files) > 10.0:
-                warnings.warn(f"the calibration files disagree with the ground truth of the first {calib.stop} "
-                              f"frames by up to {np.nanmax(res_files):.1f}° (calibration='pose' estimates it from "
-                              "the ground truth instead)", stacklevel=2)
-    elif calibration in ("pose", "auto"):
-        gt_calib = None if gt_ori is None else np.asarray(gt_ori, float)[calib][:, [TC_JOINTS.index(SENSOR_BONE[s])
-                                                                                   for s in TC_SENSORS]]
-        r = _calibrate(filled[calib], gt_calib, pose, heading, imu_motion=filled, facing=facing)
-        q_ref, q_ib, residual = r["q_ref"], r["q_ib"], r["residual_deg"]
-        info["calibration"] = f"estimated from the first {calib.stop} frames"
-        info.update({f"calib_{k}": v for k, v in r["info"].items()})
-    else:
-        raise ValueError(f"calibration must be 'auto', 'files' or 'pose', got {calibration!r}")
-
+    q_ref, q_ib, residual = _sequence_calibration(seq, filled, calib, calibration, pose, heading, facing, info)
     if skeleton is not None:
         skel, info["bone_lengths"] = skeleton, "given"
     else:
         skel, info["bone_lengths"] = _subject_skeleton(seq, calib, bone_lengths, height)
-
-    if isinstance(root, str) and root == "auto":
-        root = "gt" if gt_pos is not None else None
-    if isinstance(root, str) and root == "gt":
-        if gt_pos is None:
-            raise ValueError("root='gt' but the sequence has no ground truth")
-        root_pos, info["root"] = np.asarray(gt_pos, float)[:T, TC_JOINTS.index("Hips")], "ground truth"
-    elif root is None:
-        root_pos, info["root"] = np.zeros((T, 3)), "origin (root-relative only)"
-    else:
-        root_pos = np.asarray(root, float)[:T]
-        if root_pos.shape != (T, 3):
-            raise ValueError(f"root trajectory must be ({T}, 3), got {root_pos.shape}")
-        info["root"] = "external trajectory"
+    root_pos = _root_trajectory(root, gt_pos, T, info)
 
     est = InertialEstimator(skel, q_ref, q_ib)
     out = est.solve(filled, root_pos, valid=~lost)

@@ -79,6 +79,8 @@ class TotalCaptureModel:
 
     # -- persistence -----------------------------------------------------------
     def state(self) -> dict:
+        from totalcap.estimator.tensor_files import to_plain
+
         return {
             "format": "totalcap-model-1",
             "config": asdict(self.config),
@@ -89,7 +91,7 @@ class TotalCaptureModel:
                                                           "state": self.tsp_imu.state_dict()},
             "fusion": None if self.fusion is None else {"config": asdict(self.fusion.cfg),
                                                         "state": self.fusion.state_dict()},
-            "meta": self.meta,
+            "meta": to_plain(self.meta),     # loadable with weights_only (dataclasses -> dicts, ...)
         }
 
     def save(self, directory: str | Path) -> Path:
@@ -127,13 +129,15 @@ class TotalCaptureModel:
             hint = " (the package ships no bundled model yet: train one with `totalcap train`)" \
                 if str(where) == "bundled" else ""
             raise UserError(f"no model at {p}{hint}")
-        try:
-            ck = torch.load(p, map_location="cpu", weights_only=False)
-        except Exception as e:  # a truncated or foreign file
-            raise UserError(f"{p}: not a totalcap model ({type(e).__name__}: {e})") from None
-        if not isinstance(ck, dict) or ck.get("format") != "totalcap-model-1":
+        from totalcap.estimator.tensor_files import load_tensor_file
+
+        ck = load_tensor_file(p)             # weights_only: tensors and plain containers, nothing run
+        if ck.get("format") != "totalcap-model-1":
             raise UserError(f"{p}: not a totalcap model file")
-        return cls.from_state(ck)
+        try:
+            return cls.from_state(ck)
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:   # the format tag, other contents
+            raise UserError(f"{p}: not a usable totalcap model ({type(e).__name__}: {e})") from None
 
 
 # ---------------------------------------------------------------------------
@@ -187,43 +191,59 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
     vis_ok = None if vis is None else np.isfinite(vis).all(axis=(1, 2))
     if vis is not None and not vis_ok.all():
         info["visual_frames_without_hull"] = int((~vis_ok).sum())
-    imu = None
-    imu_ok = None
-    foot_rot = foot = None
+    imu = imu_ok = foot_rot = foot = None
     if seq.imu is not None:
-        from totalcap.estimator.inertial import estimate_sequence
+        imu, imu_ok, foot_rot, foot = _inertial_branch(model, seq, vis, vis_ok, info)
+    rows = _table_rows(model, vis, vis_ok, imu, imu_ok, foot_rot, foot, info)
+    gt = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[:T]
+    return SequenceOutput(f"{seq.subject}/{seq.seq}", rows, vis_ok, imu_ok, gt, info)
 
-        if vis is not None and vis_ok.any():
-            root = _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok)
-            root_src = "visual branch (PVH)"
-        elif seq.gt_pos is not None:
-            root = np.asarray(seq.gt_pos, float)[:, 0]
-            root_src = "ground truth (no visual branch)"
-        else:
-            root = None
-            root_src = "origin (no visual branch, no ground truth)"
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            res = estimate_sequence(seq, root=root, calibration=model.config.calibration,
-                                    calib_seconds=model.config.calib_seconds)
-        imu = res.joints
-        imu_ok = ~res.lost.all(axis=1)
-        if model.config.floor_contact and res.skeleton is not None:
-            from totalcap.sim.core import conventions as cv
 
-            from totalcap.estimator.contact import FEET, foot_model
+def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
+    """The IMU row of :func:`run_sequence` and what floor contact needs: ``(imu (T, 21, 3),
+    imu_ok (T,), foot_rot, foot)`` (the last two None without floor contact). The root is the
+    visual branch's Hips where it has one, else the ground truth, else the origin; what was
+    done goes into ``info["imu"]``."""
+    from totalcap.estimator.inertial import estimate_sequence
 
-            calib = slice(0, max(1, int(round(model.config.calib_seconds * float(getattr(seq, "fps", 60.0) or 60.0)))))
-            gt_calib = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[calib]
-            foot = foot_model(res.skeleton, gt_calib, floor_z=model.config.floor_z)
-            foot_rot = cv.quat_to_mat(res.bone_quat[:, list(FEET)])
-        info["imu"] = dict(res.info, root_source=root_src, missing_sensors=res.missing)
-        if res.calib_residual_deg is not None:
-            # per sensor, like calib_files_residual_deg (None for a sensor without data)
-            info["imu"]["calib_residual_deg"] = {s: (round(float(x), 3) if np.isfinite(x) else None)
-                                                 for s, x in zip(TC_SENSORS, res.calib_residual_deg)}
-        if caught:
-            info["imu"]["warnings"] = [str(w.message) for w in caught]
+    if vis is not None and vis_ok.any():
+        root = _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok)
+        root_src = "visual branch (PVH)"
+    elif seq.gt_pos is not None:
+        root = np.asarray(seq.gt_pos, float)[:, 0]
+        root_src = "ground truth (no visual branch)"
+    else:
+        root = None
+        root_src = "origin (no visual branch, no ground truth)"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = estimate_sequence(seq, root=root, calibration=model.config.calibration,
+                                calib_seconds=model.config.calib_seconds)
+    imu = res.joints
+    imu_ok = ~res.lost.all(axis=1)
+    foot_rot = foot = None
+    if model.config.floor_contact and res.skeleton is not None:
+        from totalcap.sim.core import conventions as cv
+
+        from totalcap.estimator.contact import FEET, foot_model
+
+        calib = slice(0, max(1, int(round(model.config.calib_seconds * float(getattr(seq, "fps", 60.0) or 60.0)))))
+        gt_calib = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[calib]
+        foot = foot_model(res.skeleton, gt_calib, floor_z=model.config.floor_z)
+        foot_rot = cv.quat_to_mat(res.bone_quat[:, list(FEET)])
+    info["imu"] = dict(res.info, root_source=root_src, missing_sensors=res.missing)
+    if res.calib_residual_deg is not None:
+        # per sensor, like calib_files_residual_deg (None for a sensor without data)
+        info["imu"]["calib_residual_deg"] = {s: (round(float(x), 3) if np.isfinite(x) else None)
+                                             for s, x in zip(TC_SENSORS, res.calib_residual_deg)}
+    if caught:
+        info["imu"]["warnings"] = [str(w.message) for w in caught]
+    return imu, imu_ok, foot_rot, foot
+
+
+def _table_rows(model: TotalCaptureModel, vis, vis_ok, imu, imu_ok, foot_rot, foot, info: dict) -> dict:
+    """The rows of the paper's table (``pvh``, ``pvh_tsp``, ``imu``, ``imu_tsp``, ``fused_mean``,
+    ``fused_dl``: ``(T, 21, 3)`` or None) from the two branches, NaN where a branch has no frame."""
     rows: dict = {k: None for k in ("pvh", "pvh_tsp", "imu", "imu_tsp", "fused_mean", "fused_dl")}
     if vis is not None:
         rows["pvh"] = vis
@@ -250,8 +270,7 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
                 rows["fused_dl"] = apply_floor_contact(rows["fused_dl"], rot, foot)
                 info["floor_contact"] = {"ankle_height_m": round(foot.ankle_height, 4), "floor": foot.source,
                                          "floor_z_m": foot.floor_z}
-    gt = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[:T]
-    return SequenceOutput(f"{seq.subject}/{seq.seq}", rows, vis_ok, imu_ok, gt, info)
+    return rows
 
 
 def save_json(path, obj) -> None:

@@ -7,8 +7,8 @@ value = foreground probability (``uint8`` 0..255 or float 0..1).
 
 The model (Trumble et al. 2017, Grauman et al. 2003)
 ----------------------------------------------------
-Each voxel centre is projected into every camera with :class:`CameraArray` (a torch
-copy of ``Camera.project``, tested equal to it) and the matte is read at the
+Each voxel centre is projected into every camera with :meth:`CameraArray.pixel_index`
+(``Camera.project`` in torch, tested against it) and the matte is read at the
 nearest pixel (pixel ``(v, u)`` covers ``[u-0.5, u+0.5) x [v-0.5, v+0.5)``). Then
 
 * ``p(occupied) = prod_c p_c`` over the cameras that **see** the voxel (the paper's
@@ -74,7 +74,8 @@ from totalcap.sim.core.errors import atomic_path
 # Cameras in torch
 # ---------------------------------------------------------------------------
 class CameraArray:
-    """``C`` cameras stacked as tensors; :meth:`project` is ``Camera.project`` in torch.
+    """``C`` cameras stacked as tensors; :meth:`pixel_index` is ``Camera.project`` in torch,
+    down to the nearest pixel.
 
     Attributes (all tensors on ``device``): ``R (C,3,3)``, ``t (C,3)``, ``f (C,2)``
     (fx, fy), ``c (C,2)`` (cx, cy), ``k1 (C,)``; ``width``, ``height`` ints
@@ -116,26 +117,15 @@ class CameraArray:
     def device(self):
         return self.R.device
 
-    def project(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """World points ``(B, N, 3)`` (metres, Z up) -> pixels ``(B, C, N, 2)`` (u, v) and depth ``(B, C, N)``.
+    def pixel_index(self, pc: torch.Tensor, cam: slice | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Camera-frame points ``(B, C, 3, N)`` (``R p + t``, metres) -> flat nearest-pixel index
+        ``v * W + u`` ``(B, C, N)`` long (0 where unseen) and ``seen (B, C, N)`` bool (in front
+        of the camera, ``z > 0``, and inside the image).
 
-        Same maths as :meth:`totalcap.sim.core.camera.Camera.project`; points behind a camera
-        (``z <= 0``) get NaN pixels.
-        """
-        pc = torch.einsum("cij,bnj->bcni", self.R, points) + self.t[None, :, None, :]
-        z = pc[..., 2]
-        xy = pc[..., :2] / z[..., None]
-        d = 1.0 + self.k1[None, :, None] * (xy * xy).sum(-1)
-        uv = self.f[None, :, None, :] * xy * d[..., None] + self.c[None, :, None, :]
-        uv = torch.where((z > 0)[..., None], uv, torch.full_like(uv, float("nan")))
-        return uv, z
-
-
-    def _pixel_index(self, pc: torch.Tensor, cam: slice | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Camera-frame points ``(B, C, 3, N)`` -> flat nearest-pixel index ``v * W + u``
-        ``(B, C, N)`` long (0 where unseen) and ``seen (B, C, N)`` bool (in front of the
-        camera and inside the image). The maths of :meth:`project`, laid out for speed.
-        With ``cam`` (a slice of the cameras), ``pc`` is ``(B, n, 3, N)`` in those cameras' frames."""
+        The pixel is the one containing :meth:`totalcap.sim.core.camera.Camera.project`'s
+        ``(u, v)`` (pixel ``(v, u)`` covers ``[u-0.5, u+0.5) x [v-0.5, v+0.5)``), computed in
+        place for speed. With ``cam`` (a slice of the cameras), ``pc`` is ``(B, n, 3, N)`` in
+        those cameras' frames."""
         sel = slice(None) if cam is None else cam
         k1, f, c = self.k1[None, sel, None], self.f[None, sel, :, None], self.c[None, sel, :, None]
         x, y, z = pc[:, :, 0], pc[:, :, 1], pc[:, :, 2]
@@ -409,7 +399,7 @@ def _occupancy_early_out(flat: torch.Tensor, cams: CameraArray, Ro: torch.Tensor
             pc = Ro[cs][:, :, act - b * m] + shift[b, cs].permute(1, 2, 0)
             base = (b[None] * C + cams_idx) * HW
             usable = ~empty[b, cs].T
-        idx, seen = cams._pixel_index(pc[None], cam=cs)
+        idx, seen = cams.pixel_index(pc[None], cam=cs)
         seen = seen[0] & usable
         p = values[idx[0] + base].float().mul_(1.0 / scale).masked_fill_(~seen, 1.0)   # (n, K)
         o = torch.cat([occ[act][None], p]).prod(dim=0)
@@ -418,6 +408,37 @@ def _occupancy_early_out(flat: torch.Tensor, cams: CameraArray, Ro: torch.Tensor
         act = act[o > 0]
         c = c1
     return occ.masked_fill_(nseen < need, 0.0).view(B, m)
+
+
+def _checked_inputs(mattes: torch.Tensor, cams, grids) -> tuple[CameraArray, list[Grid]]:
+    """:func:`pvh`'s cameras as a :class:`CameraArray` of the matte size and its grids as a
+    list of ``B``; ``ValueError`` when the shapes do not fit."""
+    if mattes.ndim != 4:
+        raise ValueError(f"pvh: mattes must be (B, C, H, W), got {tuple(mattes.shape)}")
+    B, C, H, W = mattes.shape
+    if not isinstance(cams, CameraArray):
+        cams = CameraArray(cameras_for_mattes(cams, W, H), device=mattes.device)
+    if len(cams) != C or (cams.width, cams.height) != (W, H):
+        raise ValueError(f"pvh: {len(cams)} cameras of {cams.width}x{cams.height} for mattes {tuple(mattes.shape)}")
+    grids = [grids] * B if isinstance(grids, Grid) else list(grids)
+    if len(grids) != B or len({(g.size, g.n) for g in grids}) != 1:
+        raise ValueError("pvh: give one grid or B grids sharing size and n")
+    return cams, grids
+
+
+def _read_mattes(mattes: torch.Tensor, cams: CameraArray, grids: list[Grid], cfg: PVHConfig, footprint_at):
+    """``(flat (B, C, H*W), empty (B, C))``: the mattes as :func:`pvh` reads them (max over the
+    voxel footprint with ``cfg.footprint``) and the empty ones (warned about)."""
+    B, C, H, W = mattes.shape
+    empty = mattes.reshape(B, C, H * W).amax(dim=2).float() < cfg.empty_threshold * _as_prob_scale(mattes)
+    if cfg.footprint:
+        at = np.array([g.center for g in grids]) if footprint_at is None else footprint_at
+        mattes = _footprint_max(mattes, footprint_radii(cams, float(max(grids[0].voxel)), np.broadcast_to(at, (B, 3))))
+    if bool(empty.any()):
+        bad = sorted({cams.names[c] for c in torch.nonzero(empty)[:, 1].tolist()})
+        warnings.warn(f"pvh: empty matte in camera(s) {', '.join(bad)}; they abstain in those frames",
+                      RuntimeWarning, stacklevel=3)
+    return mattes.reshape(B, C, H * W), empty
 
 
 def pvh(mattes: torch.Tensor, cams: Sequence[Camera] | CameraArray, grids: Grid | Sequence[Grid],
@@ -441,32 +462,16 @@ def pvh(mattes: torch.Tensor, cams: Sequence[Camera] | CameraArray, grids: Grid 
     Returns:
         ``(B, nx, ny, nz)`` float32 occupancy in [0, 1] (and the info).
     """
-    if mattes.ndim != 4:
-        raise ValueError(f"pvh: mattes must be (B, C, H, W), got {tuple(mattes.shape)}")
+    cams, grids = _checked_inputs(mattes, cams, grids)
     B, C, H, W = mattes.shape
     device = mattes.device
-    if not isinstance(cams, CameraArray):
-        cams = CameraArray(cameras_for_mattes(cams, W, H), device=device)
-    if len(cams) != C or (cams.width, cams.height) != (W, H):
-        raise ValueError(f"pvh: {len(cams)} cameras of {cams.width}x{cams.height} for mattes {tuple(mattes.shape)}")
-    grids = [grids] * B if isinstance(grids, Grid) else list(grids)
-    if len(grids) != B or len({(g.size, g.n) for g in grids}) != 1:
-        raise ValueError("pvh: give one grid or B grids sharing size and n")
     g0 = grids[0]
     s = int(cfg.supersample)
     centers = torch.tensor([g.center for g in grids], device=device, dtype=torch.float32)  # (B, 3)
     offsets = _local_offsets(g0.size, g0.n, s, device, torch.float32)                      # (M, 3)
 
     scale = _as_prob_scale(mattes)
-    empty = mattes.reshape(B, C, H * W).amax(dim=2).float() < cfg.empty_threshold * scale  # (B, C)
-    if cfg.footprint:
-        at = np.array([g.center for g in grids]) if footprint_at is None else footprint_at
-        mattes = _footprint_max(mattes, footprint_radii(cams, float(max(g0.voxel)), np.broadcast_to(at, (B, 3))))
-    flat = mattes.reshape(B, C, H * W)
-    if bool(empty.any()):
-        bad = sorted({cams.names[c] for c in torch.nonzero(empty)[:, 1].tolist()})
-        warnings.warn(f"pvh: empty matte in camera(s) {', '.join(bad)}; they abstain in those frames",
-                      RuntimeWarning, stacklevel=2)
+    flat, empty = _read_mattes(mattes, cams, grids, cfg, footprint_at)
     need = cfg.views_needed(C)
     k = min(int(cfg.drop_worst), C - 1)
 
@@ -480,7 +485,7 @@ def pvh(mattes: torch.Tensor, cams: Sequence[Camera] | CameraArray, grids: Grid 
         if early_out:
             out[:, i:i + step] = _occupancy_early_out(flat, cams, Ro, shift, empty, need, scale)
             continue
-        idx, seen = cams._pixel_index(Ro[None] + shift[..., None])                          # (B, C, m)
+        idx, seen = cams.pixel_index(Ro[None] + shift[..., None])                          # (B, C, m)
         seen &= ~empty[:, :, None]
         p = torch.gather(flat, 2, idx).float().mul_(1.0 / scale).masked_fill_(~seen, 1.0)
         if k:

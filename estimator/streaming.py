@@ -168,6 +168,63 @@ class LiveEstimator:
                                           torch.as_tensor(root, dtype=torch.float64).reshape(1, 3), L)
         return pos[0, self._tc_idx].numpy(), bool(fresh.any())
 
+    def _visual_rows(self, rows: dict, mattes) -> tuple[bool, object]:
+        """Fill ``rows['pvh']`` (and ``'pvh_tsp'``) for one frame; ``(vis_ok, grid or None)``."""
+        grid = None
+        vis = np.full((len(TC_JOINTS), 3), np.nan)
+        if mattes is not None:
+            vis = self.visual.step(mattes)
+            grid = self.visual.last_grid
+        vis_ok = bool(np.isfinite(vis).all())
+        rows["pvh"] = vis
+        if vis_ok:
+            self._last_vis = vis
+            self._last_root = vis[_HIPS]
+        if self.tsp_vis is not None:
+            rows["pvh_tsp"] = _tsp_row(self.tsp_vis, self._last_vis, vis_ok, vis)
+        return vis_ok, grid
+
+    def _inertial_rows(self, rows: dict, imu, valid, root) -> tuple[bool, str]:
+        """Fill ``rows['imu']`` (and ``'imu_tsp'``) for one frame; ``(imu_ok, root source)``.
+        The root is ``root`` when given, else the last visual Hips, else the origin when there
+        is no visual branch; with a visual branch but no hull yet the row is NaN."""
+        imu_ok = False
+        if root is not None:
+            rp, src = np.asarray(root, float).reshape(3), "given"
+        elif self._last_root is not None:
+            rp, src = self._last_root, "visual branch (PVH)"
+        elif self.visual is None:
+            rp, src = np.zeros(3), "origin (no visual branch)"
+        else:
+            rp, src = None, "none yet (no visual hull so far)"
+        sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
+        if rp is None:
+            self._imu_joints(sample, valid, np.zeros(3))           # keep the held samples current
+            ij = np.full((len(TC_JOINTS), 3), np.nan)
+        else:
+            ij, fresh = self._imu_joints(sample, valid, rp)
+            imu_ok = fresh and bool(np.isfinite(ij).all())
+            if not imu_ok:
+                ij = np.full_like(ij, np.nan)
+        rows["imu"] = ij
+        if imu_ok:
+            self._last_imu_pose = ij
+        if self.tsp_imu is not None:
+            rows["imu_tsp"] = _tsp_row(self.tsp_imu, self._last_imu_pose, imu_ok, ij)
+        return imu_ok, src
+
+    def _fused_rows(self, rows: dict, vis_ok: bool, imu_ok: bool) -> None:
+        """Fill ``rows['fused_mean']`` and ``'fused_dl'`` (floor contact applied) from the TSP rows."""
+        v, i = rows["pvh_tsp"][None], rows["imu_tsp"][None]
+        vo, io = np.array([vis_ok]), np.array([imu_ok])
+        rows["fused_mean"] = fuse_mean(v, i, vo, io)[0]
+        if self.model.fusion is not None:
+            rows["fused_dl"] = apply_fusion(self.model.fusion, v, i, vo, io)[0]
+            if self.foot is not None and imu_ok and self._foot_rot is not None:
+                from totalcap.estimator.contact import apply_floor_contact
+
+                rows["fused_dl"] = apply_floor_contact(rows["fused_dl"][None], self._foot_rot[None], self.foot)[0]
+
     @torch.inference_mode()
     def step(self, mattes=None, imu: np.ndarray | None = None, valid: np.ndarray | None = None,
              root: np.ndarray | None = None) -> LiveFrame:
@@ -188,54 +245,14 @@ class LiveEstimator:
         """
         rows: dict = {k: None for k in ROW_NAMES}
         grid = None
-        vis_ok = False
-        if self.visual is not None:
-            vis = np.full((len(TC_JOINTS), 3), np.nan)
-            if mattes is not None:
-                vis = self.visual.step(mattes)
-                grid = self.visual.last_grid
-            vis_ok = bool(np.isfinite(vis).all())
-            rows["pvh"] = vis
-            if vis_ok:
-                self._last_vis = vis
-                self._last_root = vis[_HIPS]
-            if self.tsp_vis is not None:
-                rows["pvh_tsp"] = _tsp_row(self.tsp_vis, self._last_vis, vis_ok, vis)
-        imu_ok = False
+        vis_ok = imu_ok = False
         src = ""
+        if self.visual is not None:
+            vis_ok, grid = self._visual_rows(rows, mattes)
         if self.inertial:
-            if root is not None:
-                rp, src = np.asarray(root, float).reshape(3), "given"
-            elif self._last_root is not None:
-                rp, src = self._last_root, "visual branch (PVH)"
-            elif self.visual is None:
-                rp, src = np.zeros(3), "origin (no visual branch)"
-            else:
-                rp, src = None, "none yet (no visual hull so far)"
-            sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
-            if rp is None:
-                self._imu_joints(sample, valid, np.zeros(3))           # keep the held samples current
-                ij = np.full((len(TC_JOINTS), 3), np.nan)
-            else:
-                ij, fresh = self._imu_joints(sample, valid, rp)
-                imu_ok = fresh and bool(np.isfinite(ij).all())
-                if not imu_ok:
-                    ij = np.full_like(ij, np.nan)
-            rows["imu"] = ij
-            if imu_ok:
-                self._last_imu_pose = ij
-            if self.tsp_imu is not None:
-                rows["imu_tsp"] = _tsp_row(self.tsp_imu, self._last_imu_pose, imu_ok, ij)
+            imu_ok, src = self._inertial_rows(rows, imu, valid, root)
         if rows["pvh_tsp"] is not None and rows["imu_tsp"] is not None:
-            v, i = rows["pvh_tsp"][None], rows["imu_tsp"][None]
-            vo, io = np.array([vis_ok]), np.array([imu_ok])
-            rows["fused_mean"] = fuse_mean(v, i, vo, io)[0]
-            if self.model.fusion is not None:
-                rows["fused_dl"] = apply_fusion(self.model.fusion, v, i, vo, io)[0]
-                if self.foot is not None and imu_ok and self._foot_rot is not None:
-                    from totalcap.estimator.contact import apply_floor_contact
-
-                    rows["fused_dl"] = apply_floor_contact(rows["fused_dl"][None], self._foot_rot[None], self.foot)[0]
+            self._fused_rows(rows, vis_ok, imu_ok)
         self.frames += 1
         return LiveFrame(rows, vis_ok, imu_ok, grid, src)
 

@@ -210,9 +210,9 @@ def training_sequences(roots, cfg: TrainingConfig):
 
 
 def _load(root, ref):
-    from totalcap.sim.formats.totalcapture import load_sequence
+    from totalcap.sim.preprocess.streams import load_clean_sequence
 
-    return load_sequence(root, ref.subject, ref.seq, align="auto", clean=True)
+    return load_clean_sequence(root, ref.subject, ref.seq, align="auto")
 
 
 # ---------------------------------------------------------------------------
@@ -232,7 +232,9 @@ class Trainer:
         self.ck: dict = {"config": cfg.to_dict(), "stage": "cnn", "epoch": 0, "history": {}, "states": {}}
         p = self.out / CHECKPOINT
         if p.exists():
-            ck = torch.load(p, map_location="cpu", weights_only=False)
+            from totalcap.estimator.tensor_files import load_tensor_file
+
+            ck = load_tensor_file(p, what="a totalcap training checkpoint")   # tensors and plain containers
             if ck.get("config") != cfg.to_dict():
                 raise UserError(f"{p} was written with another configuration; use another --out or delete it "
                                 "to start afresh")
@@ -241,10 +243,12 @@ class Trainer:
                 self.log(f"resuming from {p}: stage {ck['stage']}, epoch {ck['epoch']}")
 
     def save(self):
+        from totalcap.estimator.tensor_files import to_plain
+
         if not self.dist.main:
             return
         with atomic_path(self.out / CHECKPOINT, suffix=".pt") as tmp:
-            torch.save(self.ck, tmp)
+            torch.save(to_plain(self.ck), tmp)      # loadable with weights_only=True
 
     def fit(self, stage: str, module: torch.nn.Module, loss_fn, n_items: int, epochs: int, batch: int, lr: float):
         """Train ``module`` for ``epochs`` over ``n_items`` (``loss_fn(module, idx, gen) -> loss``), resumably.
@@ -433,6 +437,66 @@ def _fit_sub(tr: Trainer, key, net, loss_fn, n, epochs, batch, lr):
     return net
 
 
+def _take_cnn(tr: "Trainer", cnn_from) -> None:
+    """Put the CNN of the model ``cnn_from`` (and its training history) into the checkpoint as
+    the finished CNN stage, so that training goes on with the temporal models."""
+    src = TotalCaptureModel.load(cnn_from)
+    if src.cnn is None:
+        raise UserError(f"--cnn-from {cnn_from}: that model has no CNN")
+    tr.ck.update(cnn_final=src.cnn.state_dict(), cnn_config=dict(src.cnn.config), cnn_from=str(cnn_from),
+                 stage="tsp_vis", epoch=0)
+    if src.meta.get("history", {}).get("cnn"):
+        tr.ck["history"]["cnn"] = list(src.meta["history"]["cnn"])
+    tr.save()
+
+
+def _trained_cnn(tr: "Trainer", refs, cnn_init) -> VolumetricPoseNet:
+    """The CNN of the checkpoint when its stage is done, else trained now (from the CNN of the
+    model ``cnn_init`` when given) and stored in the checkpoint; on the CPU, in eval mode."""
+    cfg = tr.cfg
+    ec = cfg.estimator
+    if "cnn_final" in tr.ck:
+        cc = tr.ck.get("cnn_config")
+        cnn = VolumetricPoseNet(**cc) if cc else VolumetricPoseNet(ec.grid_n, len(TC_JOINTS), cfg.cnn_width,
+                                                                   cfg.cnn_hidden, cfg.cnn_head)
+        cnn.load_state_dict(tr.ck["cnn_final"])
+        cnn.eval()
+        return cnn
+    init = None
+    if cnn_init is not None:
+        init = TotalCaptureModel.load(cnn_init).cnn
+        if init is None:
+            raise UserError(f"--cnn-init {cnn_init}: that model has no CNN")
+        tr.ck["cnn_init"] = str(cnn_init)
+    cnn = _cnn_stage(tr, refs, init).cpu()
+    tr.ck["cnn_final"] = cnn.state_dict()
+    tr.ck["cnn_config"] = dict(cnn.config)
+    tr.finish_stage("cnn", "tsp_vis")
+    return cnn
+
+
+def _fusion_stage(tr: "Trainer", model: TotalCaptureModel, est: list) -> FusionLayer:
+    """Train the fusion layer on the two TSP outputs of the frames where both branches have a pose."""
+    cfg = tr.cfg
+    V, I, G = [], [], []
+    for e in est:
+        if e["vis"] is None or e["imu"] is None:
+            continue
+        ok = e["vis_ok"] & e["imu_ok"]
+        V.append(apply_tsp(model.tsp_vis, _hold_fill(e["vis"], e["vis_ok"]))[ok])
+        I.append(apply_tsp(model.tsp_imu, _hold_fill(e["imu"], e["imu_ok"]))[ok])
+        G.append(e["gt"][ok])
+    V, I, G = (torch.as_tensor(np.concatenate(a), dtype=torch.float32) for a in (V, I, G))
+    torch.manual_seed(cfg.seed + 3)
+    fus = FusionLayer(FusionConfig(hidden=cfg.fusion_hidden, align=cfg.fusion_align)).to(tr.device)
+    dev = tr.device
+
+    def loss_fn(m, idx, gen):
+        return F.mse_loss(m(V[idx].to(dev), I[idx].to(dev)), G[idx].to(dev))
+
+    return _fit_sub(tr, "fusion", fus, loss_fn, len(V), cfg.fusion_epochs, cfg.fusion_batch, cfg.fusion_lr)
+
+
 def train(roots, out, cfg: TrainingConfig | None = None, progress: bool = True, log=print,
           cnn_from: str | None = None, cnn_init: str | None = None) -> TotalCaptureModel:
     """Run every stage (resuming from ``out/checkpoint.pt``) and write ``out/model.pt``,
@@ -446,63 +510,22 @@ def train(roots, out, cfg: TrainingConfig | None = None, progress: bool = True, 
         raise UserError("--cnn-from and --cnn-init exclude each other (keep a CNN, or start from one)")
     cfg = cfg or TrainingConfig()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     tr = Trainer(out, cfg, roots, progress, log)
+    refs = training_sequences(tr.roots, cfg)    # bad data fails here, before any output
+    out.mkdir(parents=True, exist_ok=True)
     if cnn_from is not None and "cnn_final" not in tr.ck:
-        src = TotalCaptureModel.load(cnn_from)
-        if src.cnn is None:
-            raise UserError(f"--cnn-from {cnn_from}: that model has no CNN")
-        tr.ck.update(cnn_final=src.cnn.state_dict(), cnn_config=dict(src.cnn.config), cnn_from=str(cnn_from),
-                     stage="tsp_vis", epoch=0)
-        if src.meta.get("history", {}).get("cnn"):
-            tr.ck["history"]["cnn"] = list(src.meta["history"]["cnn"])
-        tr.save()
-    refs = training_sequences(tr.roots, cfg)
+        _take_cnn(tr, cnn_from)
     if tr.dist.main:
         log(f"training on {len(refs)} sequences: " + ", ".join(f"{r.subject}/{r.seq}" for _, r in refs))
     ec = cfg.estimator
-    if "cnn_final" in tr.ck:
-        cc = tr.ck.get("cnn_config")
-        cnn = VolumetricPoseNet(**cc) if cc else VolumetricPoseNet(ec.grid_n, len(TC_JOINTS), cfg.cnn_width,
-                                                                   cfg.cnn_hidden, cfg.cnn_head)
-        cnn.load_state_dict(tr.ck["cnn_final"])
-        cnn.eval()
-    else:
-        init = None
-        if cnn_init is not None:
-            init = TotalCaptureModel.load(cnn_init).cnn
-            if init is None:
-                raise UserError(f"--cnn-init {cnn_init}: that model has no CNN")
-            tr.ck["cnn_init"] = str(cnn_init)
-        cnn = _cnn_stage(tr, refs, init).cpu()
-        tr.ck["cnn_final"] = cnn.state_dict()
-        tr.ck["cnn_config"] = dict(cnn.config)
-        tr.finish_stage("cnn", "tsp_vis")
-    model = TotalCaptureModel(cnn, None, None, None, ec)
+    model = TotalCaptureModel(_trained_cnn(tr, refs, cnn_init), None, None, None, ec)
     est = branch_estimates(model, refs, progress and tr.dist.main)
     Xv, Yv = _tsp_data(est, "vis", cfg.tsp_window)
     Xi, Yi = _tsp_data(est, "imu", cfg.tsp_window)
     model.tsp_vis = None if Xv is None else _tsp_stage(tr, "tsp_vis", Xv, Yv).cpu()
     model.tsp_imu = None if Xi is None else _tsp_stage(tr, "tsp_imu", Xi, Yi).cpu()
     if model.tsp_vis is not None and model.tsp_imu is not None:
-        V, I, G = [], [], []
-        for e in est:
-            if e["vis"] is None or e["imu"] is None:
-                continue
-            ok = e["vis_ok"] & e["imu_ok"]
-            V.append(apply_tsp(model.tsp_vis, _hold_fill(e["vis"], e["vis_ok"]))[ok])
-            I.append(apply_tsp(model.tsp_imu, _hold_fill(e["imu"], e["imu_ok"]))[ok])
-            G.append(e["gt"][ok])
-        V, I, G = (torch.as_tensor(np.concatenate(a), dtype=torch.float32) for a in (V, I, G))
-        torch.manual_seed(cfg.seed + 3)
-        fus = FusionLayer(FusionConfig(hidden=cfg.fusion_hidden, align=cfg.fusion_align)).to(tr.device)
-        dev = tr.device
-
-        def loss_fn(m, idx, gen):
-            return F.mse_loss(m(V[idx].to(dev), I[idx].to(dev)), G[idx].to(dev))
-
-        model.fusion = _fit_sub(tr, "fusion", fus, loss_fn, len(V), cfg.fusion_epochs, cfg.fusion_batch,
-                                cfg.fusion_lr).cpu()
+        model.fusion = _fusion_stage(tr, model, est).cpu()
     model.meta = {"training": cfg.to_dict(), "history": tr.ck["history"], "cnn_from": tr.ck.get("cnn_from"),
                   "cnn_init": tr.ck.get("cnn_init"),
                   "data": [str(r) for r in tr.roots],

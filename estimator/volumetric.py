@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from totalcap.sim.core.camera import Camera
-from totalcap.sim.core.errors import atomic_path
+from totalcap.sim.core.errors import UserError, atomic_path
 from totalcap.sim.core.topology import TC_JOINTS
 
 from totalcap.estimator import pvh as P
@@ -232,15 +232,23 @@ class SymmetricViews(nn.Module):
 
 
 def save_model(path, model: VolumetricPoseNet, **meta) -> None:
-    """Checkpoint with the net's config and ``meta`` (e.g. the training config), atomic."""
+    """Checkpoint with the net's config and ``meta`` (e.g. the training config), atomic; plain data only."""
+    from totalcap.estimator.tensor_files import to_plain
+
     with atomic_path(path, suffix=".pt") as tmp:
-        torch.save({"config": model.config, "state": model.state_dict(), "meta": meta}, tmp)
+        torch.save({"config": model.config, "state": model.state_dict(), "meta": to_plain(meta)}, tmp)
 
 
 def load_model(path, map_location="cpu") -> VolumetricPoseNet:
-    ck = torch.load(path, map_location=map_location, weights_only=False)
-    model = VolumetricPoseNet(**ck["config"])
-    model.load_state_dict(ck["state"])
+    """A checkpoint of :func:`save_model` (read with ``weights_only=True``: tensors and plain containers only)."""
+    from totalcap.estimator.tensor_files import load_tensor_file
+
+    ck = load_tensor_file(path, map_location, what="a CNN checkpoint")
+    try:
+        model = VolumetricPoseNet(**ck["config"])
+        model.load_state_dict(ck["state"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise UserError(f"{path}: not a usable CNN checkpoint ({type(e).__name__}: {e})") from None
     model.meta = ck.get("meta", {})
     return model.eval()
 
@@ -355,6 +363,36 @@ class TrainConfig:
     device: str = "cpu"
 
 
+def _optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """``cfg.optimizer``: Adam, or SGD with momentum 0.9, at ``cfg.lr`` and ``cfg.weight_decay``."""
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
+    raise ValueError(f"TrainConfig.optimizer: 'adam' or 'sgd', got {cfg.optimizer!r}")
+
+
+def _train_epoch(model: nn.Module, opt, volumes: torch.Tensor, targets: torch.Tensor, cfg: TrainConfig,
+                 g: torch.Generator, dev) -> float:
+    """One shuffled, augmented pass over the training set; the summed per-sample MSE."""
+    model.train()
+    N = len(volumes)
+    perm = torch.randperm(N, generator=g)
+    tot = 0.0
+    for i in range(0, N, cfg.batch_size):
+        idx = perm[i:i + cfg.batch_size]
+        v = volumes[idx].to(dev)
+        v = v.float() / 255.0 if v.dtype == torch.uint8 else v.float()
+        y = targets[idx].to(dev).float()
+        v, y = augment(v, y, g, cfg.max_angle if cfg.rotate else 0.0, cfg.scale_xy, cfg.scale_z, cfg.floor_z)
+        loss = F.mse_loss(model(v), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        tot += float(loss.detach()) * len(idx)
+    return tot
+
+
 def train_cnn(volumes: torch.Tensor, targets: torch.Tensor, cfg: TrainConfig = TrainConfig(),
               generator: torch.Generator | None = None, *, val: tuple[torch.Tensor, torch.Tensor] | None = None,
               log: Callable[[str], None] | None = print) -> VolumetricPoseNet:
@@ -381,30 +419,13 @@ def train_cnn(volumes: torch.Tensor, targets: torch.Tensor, cfg: TrainConfig = T
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(torch.randint(0, 2 ** 62, (1,), generator=g)))
         model = VolumetricPoseNet(n, targets.shape[1], cfg.width, cfg.hidden, cfg.head).to(dev)
-    if cfg.optimizer == "adam":
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    elif cfg.optimizer == "sgd":
-        opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
-    else:
-        raise ValueError(f"TrainConfig.optimizer: 'adam' or 'sgd', got {cfg.optimizer!r}")
+    opt = _optimizer(model, cfg)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, cfg.epochs))
     N = len(volumes)
     history = []
     for epoch in range(cfg.epochs):
-        model.train()
-        perm = torch.randperm(N, generator=g)
-        tot, t0 = 0.0, time.perf_counter()
-        for i in range(0, N, cfg.batch_size):
-            idx = perm[i:i + cfg.batch_size]
-            v = volumes[idx].to(dev)
-            v = v.float() / 255.0 if v.dtype == torch.uint8 else v.float()
-            y = targets[idx].to(dev).float()
-            v, y = augment(v, y, g, cfg.max_angle if cfg.rotate else 0.0, cfg.scale_xy, cfg.scale_z, cfg.floor_z)
-            loss = F.mse_loss(model(v), y)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            tot += float(loss.detach()) * len(idx)
+        t0 = time.perf_counter()
+        tot = _train_epoch(model, opt, volumes, targets, cfg, g, dev)
         sched.step()
         rec = {"epoch": epoch + 1, "train_mse": tot / N, "seconds": time.perf_counter() - t0}
         if val is not None:
@@ -469,6 +490,47 @@ class VolumeSamples:
         return local * self.size + self.centers[:, None, :]
 
 
+def _matte_cameras(seq, cameras: Sequence[str] | None) -> list:
+    """The cameras of ``seq`` with both a calibration and a matte video (those named in
+    ``cameras`` when given); ``ValueError`` when a named one lacks either, or none has both."""
+    cams = [c for c in (seq.cameras or []) if c.name in seq.matte_paths
+            and (cameras is None or c.name in set(cameras))]
+    if cameras is not None and len(cams) != len(set(cameras)):
+        missing = sorted(set(cameras) - {c.name for c in cams})
+        raise ValueError(f"cameras without calibration or matte video: {missing}")
+    if not cams:
+        raise ValueError(f"{seq.subject} {seq.seq}: no camera has both a calibration and a matte video")
+    return cams
+
+
+def _batches(frames, batch: int):
+    """Lists of up to ``batch`` frames (``np.asarray`` of each) from the iterable ``frames``."""
+    buf = []
+    for frame in frames:
+        buf.append(np.asarray(frame))
+        if len(buf) == batch:
+            yield buf
+            buf = []
+    if buf:
+        yield buf
+
+
+def _subject_volumes(m: torch.Tensor, arr: P.CameraArray, region: P.Grid, size: float, n: int,
+                     cfg: P.PVHConfig, floor, margin) -> tuple[np.ndarray, np.ndarray]:
+    """Mattes ``(B, C, H, W)`` -> ``(volumes (B, n, n, n) uint8, centers (B, 3))`` of the
+    subject-centred grids (:func:`totalcap.estimator.pvh.place_grids`); 0 and NaN where a
+    frame has no hull."""
+    grids = P.place_grids(m, arr, region, size, n, cfg, floor, margin)
+    ok = [i for i, g in enumerate(grids) if g is not None]
+    out = np.zeros((len(m), n, n, n), np.uint8)
+    cen = np.full((len(m), 3), np.nan)
+    if ok:
+        sub = m if len(ok) == len(grids) else m[ok]
+        out[ok] = P.to_uint8(P.pvh(sub, arr, [grids[i] for i in ok], cfg))
+        cen[ok] = [grids[i].center for i in ok]
+    return out, cen
+
+
 def sequence_volumes(seq, *, n: int = 30, size: float = 2.4, cameras: Sequence[str] | None = None,
                      cfg: P.PVHConfig = P.PVHConfig(), coarse_voxel: float = 0.15, floor: float | None = 0.0,
                      margin: float = GRID_MARGIN, batch: int = 32,
@@ -490,13 +552,7 @@ def sequence_volumes(seq, *, n: int = 30, size: float = 2.4, cameras: Sequence[s
     """
     from totalcap.sim.formats.totalcapture import iter_mattes
 
-    cams = [c for c in (seq.cameras or []) if c.name in seq.matte_paths
-            and (cameras is None or c.name in set(cameras))]
-    if cameras is not None and len(cams) != len(set(cameras)):
-        missing = sorted(set(cameras) - {c.name for c in cams})
-        raise ValueError(f"cameras without calibration or matte video: {missing}")
-    if not cams:
-        raise ValueError(f"{seq.subject} {seq.seq}: no camera has both a calibration and a matte video")
+    cams = _matte_cameras(seq, cameras)
     key = None
     if cache is not None:
         digest = P.file_digest([seq.matte_paths[c.name] for c in cams])  # calibration: in the key below
@@ -509,37 +565,19 @@ def sequence_volumes(seq, *, n: int = 30, size: float = 2.4, cameras: Sequence[s
             return hit["volumes"], hit["centers"]
     vols, cens = [], []
     arr = region = None
-    buf = []
-
-    def flush():
-        nonlocal arr, region
-        m = torch.from_numpy(np.stack(buf)).to(device)
-        if arr is None:
-            cs = P.cameras_for_mattes(cams, m.shape[-1], m.shape[-2])
-            arr = P.CameraArray(cs, device=device)
-            region = P.capture_region(cs, coarse_voxel, cfg=cfg)
-        grids = P.place_grids(m, arr, region, size, n, cfg, floor, margin)
-        ok = [i for i, g in enumerate(grids) if g is not None]
-        out = np.zeros((len(buf), n, n, n), np.uint8)
-        cen = np.full((len(buf), 3), np.nan)
-        if ok:
-            sub = m if len(ok) == len(grids) else m[ok]
-            out[ok] = P.to_uint8(P.pvh(sub, arr, [grids[i] for i in ok], cfg))
-            cen[ok] = [grids[i].center for i in ok]
-        vols.append(out)
-        cens.append(cen)
-        buf.clear()
-
     it = iter_mattes(seq, cams=[c.name for c in cams])
     if progress:
         from tqdm import tqdm
         it = tqdm(it, desc=f"PVH {getattr(seq, 'subject', '')} {getattr(seq, 'seq', '')}", unit="frame")
-    for frame in it:
-        buf.append(np.asarray(frame))
-        if len(buf) == batch:
-            flush()
-    if buf:
-        flush()
+    for frames in _batches(it, batch):
+        m = torch.from_numpy(np.stack(frames)).to(device)
+        if arr is None:
+            cs = P.cameras_for_mattes(cams, m.shape[-1], m.shape[-2])
+            arr = P.CameraArray(cs, device=device)
+            region = P.capture_region(cs, coarse_voxel, cfg=cfg)
+        out, cen = _subject_volumes(m, arr, region, size, n, cfg, floor, margin)
+        vols.append(out)
+        cens.append(cen)
     volumes = np.concatenate(vols) if vols else np.zeros((0, n, n, n), np.uint8)
     centers = np.concatenate(cens) if cens else np.zeros((0, 3))
     if cache is not None:

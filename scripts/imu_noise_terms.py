@@ -59,19 +59,18 @@ def motions_for(skel, seconds, seed):
     """{sequence type: Motion} on ``skel``: the procedural test sequences (walking2, freestyle3,
     acting3) if :mod:`totalcap.sim.studio.motions` provides them, else BVH clips retargeted onto ``skel``."""
     names = {"walking": "walking2", "freestyle": "freestyle3", "acting": "acting3"}
-    try:
-        from totalcap.sim.studio.motions import library
+    from totalcap.sim.studio.sources import load_motion
 
-        lib = library(seed, seconds, skel, names=list(names.values()))
-        return {k: lib[n] for k, n in names.items() if n in lib}, "procedural library"
+    try:
+        from totalcap.sim.studio import motions  # noqa: F401  (the procedural library, if present)
+
+        return ({k: load_motion(f"procedural:{n}", skel, seed=seed, seconds=seconds)[0] for k, n in names.items()},
+                "procedural library")
     except ImportError:
         pass
-    from totalcap.sim.formats.bvh import read_bvh
-    from totalcap.sim.studio.retarget import prepare_motion
-
     clips = {"walking": "bandai_walk_normal_001.bvh", "acting": "bandai_punch_normal_001.bvh",
              "freestyle": "bandai_respond_normal_001.bvh"}
-    out = {kind: prepare_motion(read_bvh(BVH / f), skel)[0] for kind, f in clips.items() if (BVH / f).is_file()}
+    out = {kind: load_motion(BVH / f, skel)[0] for kind, f in clips.items() if (BVH / f).is_file()}
     if not out:
         raise SystemExit("no motions: totalcap.sim.studio.motions.library is not available and ../shared/data/bvh is absent")
     return out, "BVH clips (totalcap.sim.studio.motions.library not available; they do not start with the T-pose)"

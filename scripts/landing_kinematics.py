@@ -43,7 +43,7 @@ def walks(paths):
     """``{name: Motion}`` on the default humanoid's skeleton: ``paths`` ('procedural' for walking1-3,
     or BVH files), default the procedural walks and the real walks that are present."""
     from totalcap.sim.studio.humanoid import compile_humanoid
-    from totalcap.sim.studio.motions import library
+    from totalcap.sim.studio.sources import load_motion
 
     skel = compile_humanoid().skeleton
     if not paths:
@@ -52,13 +52,10 @@ def walks(paths):
     out = {}
     for p in paths:
         if p == "procedural":
-            out.update({n: m.slice(150, 510) for n, m in       # 6 s from 2.5 s, as bench_physics.py --table
-                        library(0, 8.5, skel, names=("walking1", "walking2", "walking3")).items()})
+            out.update({n: load_motion(f"procedural:{n}", skel, seed=0, seconds=8.5)[0].slice(150, 510)
+                        for n in ("walking1", "walking2", "walking3")})   # 6 s from 2.5 s, as bench_physics.py --table
             continue
-        from totalcap.sim.formats.bvh import read_bvh
-        from totalcap.sim.studio.retarget import prepare_motion
-
-        out[Path(p).stem] = prepare_motion(read_bvh(p), skel)[0]
+        out[Path(p).stem] = load_motion(p, skel)[0]
     return out
 
 

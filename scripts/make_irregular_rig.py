@@ -25,7 +25,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    from totalcap.sim.core.camera import look_at, write_calibration
+    from totalcap.sim.core.camera import look_at
+    from totalcap.sim.formats.calibration import write_calibration
 
     cams = []
     for i, (az, dist, h, f, aim) in enumerate(RIG):

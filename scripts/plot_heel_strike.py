@@ -7,14 +7,14 @@ the floor stops the foot), and the clean accelerometer magnitude |acc| (m/s², s
 gravity included) of the L_Foot and L_LowLeg (shank) sensors is plotted over a few steps, one
 column per motion, with the frames where the left foot touches the floor (physics) shaded and the
 left foot's landings (the reference's, one per step) marked by their windows
-(:func:`totalcap.sim.studio.physics.landing_windows`). The legend gives :func:`totalcap.sim.studio.physics.heel_strike_ratio`: the
+(:func:`totalcap.sim.studio.physics.landing_windows`). The legend gives :func:`heel_strike.heel_strike_ratio` (``benchmarks/heel_strike.py``): the
 mean peak in those windows, physics over kinematic.
 
 Usage: ``python scripts/plot_heel_strike.py [--motion procedural|FILE.bvh ...] [--start 2.5]
 [--seconds 3.0] [--rate HZ] [--out docs/heel_strike.png]`` (default: the procedural walk and, if
 present, the CMU and Bandai walks of ``../shared/data/bvh``, from 2.5 s, at the frame rate; with
 ``--rate 960`` the accelerometers as the physics substeps sample them, and kinematic playback
-at the same rate, :func:`totalcap.sim.studio.physics.accelerometer_traces_at`).
+at the same rate, :func:`heel_strike.accelerometer_traces_at`).
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))      # heel_strike.py, the diagnostics
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import totalcap.sim  # noqa: E402,F401  (MUJOCO_GL before mujoco)
@@ -40,22 +41,19 @@ REAL_WALKS = [ROOT.parent / "shared" / "data" / "bvh" / n
 def traces(motion_path: str, start: float, seconds: float, rate: float | None = None):
     """``(t (N,), kin (N, 2), phys (N, 2), contact (N,) bool, windows, name)``: |acc| of
     :data:`SENSORS` for ``motion_path`` (``'procedural'`` or a BVH file) from ``start`` s for
-    ``seconds`` s, per frame or at output ``rate`` (Hz, :func:`totalcap.sim.studio.physics.accelerometer_traces_at`),
+    ``seconds`` s, per frame or at output ``rate`` (Hz, :func:`heel_strike.accelerometer_traces_at`),
     the left foot's contact (physics, that of the frame nearest each sample) and landing windows
     (spans of the samples)."""
     from totalcap.sim.studio.humanoid import compile_humanoid
-    from totalcap.sim.studio.physics import accelerometer_traces_at
+    from heel_strike import accelerometer_traces_at
+
+    from totalcap.sim.studio.sources import load_motion
 
     h = compile_humanoid()
     if motion_path != "procedural":
-        from totalcap.sim.formats.bvh import read_bvh
-        from totalcap.sim.studio.retarget import prepare_motion
-
-        motion, _ = prepare_motion(read_bvh(motion_path), h.skeleton)
+        motion, _ = load_motion(motion_path, h.skeleton)
     else:
-        from totalcap.sim.studio.motions.walking import walking
-
-        motion = walking(h.skeleton, np.random.default_rng(0), seconds=start + seconds + 3.0, stops=False)
+        motion, _ = load_motion("procedural:walking", h.skeleton, seed=0, seconds=start + seconds + 3.0, stops=False)
     a = int(round(start * motion.fps))
     b = min(motion.num_frames, a + int(round(seconds * motion.fps)) + 1)
     # played from the motion's first frame (a physics playback started mid-stride has a start-up
@@ -92,7 +90,7 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from totalcap.sim.studio.physics import heel_strike_ratio
+    from heel_strike import heel_strike_ratio
 
     motions = a.motion or (["procedural"] + [str(p) for p in REAL_WALKS if p.is_file()])
     fig, axes = plt.subplots(len(SENSORS), len(motions), figsize=(7.5 * len(motions), 5.5), squeeze=False,

@@ -33,9 +33,10 @@ def _frame(hum, seed: int) -> mujoco.MjData:
     """A walking frame of the humanoid (data after mj_forward)."""
     d = mujoco.MjData(hum.model)
     try:
-        from totalcap.sim.studio.motions import library
         from totalcap.sim.studio.playback import motion_to_qpos
-        motion = library(seed, 4.0, hum.skeleton)["walking1"]
+        from totalcap.sim.studio.sources import load_motion
+
+        motion = load_motion("procedural:walking1", hum.skeleton, seed=seed, seconds=4.0)[0]
         qpos = motion_to_qpos(hum, motion)
         d.qpos[:] = qpos[min(120, len(qpos) - 1)]
     except Exception as e:  # noqa: BLE001 - the motion library is optional for this figure

@@ -27,15 +27,9 @@ DEFAULT_BVH = ROOT.parent / "shared" / "data" / "bvh" / "cmu_131_01_start_walk_s
 def walking_motion(bvh: Path | None, skeleton):
     import numpy as np
 
-    if bvh is not None:
-        from totalcap.sim.formats.bvh import read_bvh
-        from totalcap.sim.studio.retarget import prepare_motion
+    from totalcap.sim.studio.sources import load_motion
 
-        motion, _ = prepare_motion(read_bvh(bvh), skeleton)
-    else:
-        from totalcap.sim.studio.motions.walking import walking
-
-        motion = walking(skeleton, np.random.default_rng(0), seconds=10.0)
+    motion, _ = load_motion("procedural:walking" if bvh is None else bvh, skeleton, seed=0, seconds=10.0)
     shift = np.array([*motion.root_pos[:, :2].mean(0), 0.0])
     return replace(motion, root_pos=motion.root_pos - shift)
 

@@ -25,13 +25,13 @@ def main(argv=None) -> int:
     from totalcap.estimator.evaluate import select_sequences
     from totalcap.estimator.model import TotalCaptureModel, run_sequence
     from totalcap.estimator.pvh import PVHCache
-    from totalcap.sim.formats.totalcapture import load_sequence
+    from totalcap.sim.preprocess.streams import load_clean_sequence
 
     model = TotalCaptureModel.load(args.model)
     root = Path(args.data)
     print(f"translation error (mm): slow = {args.window}-frame moving average, fast = the rest")
     for ref in select_sequences(root, "test"):
-        seq = load_sequence(root, ref.subject, ref.seq, align="auto", clean=True)
+        seq = load_clean_sequence(root, ref.subject, ref.seq, align="auto")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             out = run_sequence(model, seq, cache=PVHCache(root / ".pvh_cache"))

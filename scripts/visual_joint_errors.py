@@ -36,12 +36,12 @@ def main(argv=None) -> int:
     from totalcap.estimator.model import TotalCaptureModel
     from totalcap.estimator.pvh import Grid, PVHCache, PVHConfig
     from totalcap.estimator.volumetric import predict, sequence_volumes
-    from totalcap.sim.formats.totalcapture import load_sequence
+    from totalcap.sim.preprocess.streams import load_clean_sequence
     from totalcap.sim.core.topology import TC_JOINTS
 
     m = TotalCaptureModel.load(a.model)
     c = m.config
-    seq = load_sequence(a.data, a.subject, a.seq, align="auto", clean=True)
+    seq = load_clean_sequence(a.data, a.subject, a.seq, align="auto")
     if seq.gt_pos is None or not seq.matte_paths:
         print(f"{a.data}/{a.subject}/{a.seq}: needs mattes and ground truth", file=sys.stderr)
         return 2

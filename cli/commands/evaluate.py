@@ -1,24 +1,26 @@
 """`totalcap evaluate`: the paper's table (PVH, IMU, their TSP refinements, fused) on a dataset."""
 from __future__ import annotations
 
+from totalcap.cli import options as opt
+
 
 def add_arguments(p):
-    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+    p.add_argument("--data", type=opt.text, required=True, nargs="+", metavar="DIR",
                    help="dataset root(s) (TotalCapture layout, real or synthetic)")
-    p.add_argument("--model", default="bundled", metavar="MODEL_DIR|bundled")
-    p.add_argument("--cameras", metavar="LIST", help="cameras to use, e.g. 1,3,5,7 (default: all)")
+    p.add_argument("--model", type=opt.text, default="bundled", metavar="MODEL_DIR|bundled")
+    p.add_argument("--cameras", type=opt.text, metavar="LIST", help="cameras to use, e.g. 1,3,5,7 (default: all)")
     p.add_argument("--split", default="test", choices=("test", "all"),
                    help="test: walking2, freestyle3, acting3 of every subject; all: every sequence")
-    p.add_argument("--subjects", metavar="LIST", help="only these subjects, e.g. S4,S5")
+    p.add_argument("--subjects", type=opt.text, metavar="LIST", help="only these subjects, e.g. S4,S5")
     p.add_argument("--align", default="auto", choices=("auto", "start", "end"),
                    help="how streams of unequal length are aligned: auto (the IMU lag measured against the "
                         "ground truth), start (first frames together) or end (last frames together)")
     p.add_argument("--floor-contact", choices=("on", "off"),
                    help="put Fused-DL on the floor where a foot is down (default: the model's setting, on)")
-    p.add_argument("--views", type=int, metavar="V",
+    p.add_argument("--views", type=opt.integer(1, 8, "a number of views (1, 2, 4 or 8)"), metavar="V",
                    help="average the CNN over V symmetric views of each volume: 1, 2, 4 or 8 (default: the "
                         "model's, 1); slower, see the README")
-    p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    p.add_argument("--json", type=opt.text, metavar="FILE", help="also write the results as JSON")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -27,7 +29,7 @@ def run(args) -> int:
 
     from totalcap.sim.core.errors import UserError
 
-    from totalcap.estimator.evaluate import evaluate, print_report, save_json
+    from totalcap.estimator.evaluate import evaluate, print_report
 
     for d in args.data:
         if not Path(d).is_dir():
@@ -38,6 +40,13 @@ def run(args) -> int:
                    views=args.views, progress=not args.quiet, log=None if args.quiet else print)
     print_report(doc)
     if args.json:
-        save_json(args.json, doc)
+        import json
+
+        from totalcap.sim.core.outputs import write_text_or_fallback
+
+        # --json was checked before the run; should it fail now, the result goes beside it, not lost
+        where, why = write_text_or_fallback(args.json, json.dumps(doc, indent=2, sort_keys=False) + "\n")
+        if why is not None:
+            raise UserError(f"--json {args.json}: cannot write ({why}); the results were written to {where}")
         print(f"results written to {args.json}")
     return 0

@@ -5,33 +5,36 @@ import argparse
 import re
 import time
 
+from totalcap.cli import options as opt
 from totalcap.sim.core.errors import UserError
 
 
 def _resolution(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m or int(m[1]) < 8 or int(m[2]) < 8:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 480x270, got {text!r}")
+    if not m or not 8 <= int(m[1]) <= 16384 or not 8 <= int(m[2]) <= 16384:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 480x270 (8 to 16384 pixels each), "
+                                         f"got {text!r}")
     return int(m[1]), int(m[2])
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--motions", nargs="+", required=True, metavar="PATH",
+    p.add_argument("--motions", nargs="+", type=opt.text, required=True, metavar="PATH",
                    help="BVH files, folders of BVH files, and/or 'procedural' (the built-in motion library)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (rerun to resume)")
-    p.add_argument("--subjects", type=int, default=5, metavar="N", help="subjects S1..SN (default 5)")
-    p.add_argument("--rig", metavar="FILE.cal", help="camera rig as a TotalCapture calibration.cal (default: "
+    p.add_argument("--out", type=opt.text, required=True, metavar="DIR", help="output folder (rerun to resume)")
+    p.add_argument("--subjects", type=opt.subjects, default=5, metavar="N", help="subjects S1..SN (default 5)")
+    p.add_argument("--rig", type=opt.text, metavar="FILE.cal",
+                   help="camera rig as a TotalCapture calibration.cal (default: "
                                                       "the built-in TotalCapture-like 8-camera rig)")
     p.add_argument("--resolution", type=_resolution, default=(480, 270), metavar="WxH",
                    help="matte resolution (default 480x270)")
     p.add_argument("--imu-noise", choices=("none", "xsens", "harsh"), default="xsens")
     p.add_argument("--matte-noise", choices=("none", "default", "harsh"), default="default")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-frames", type=int, metavar="N", help="cap every sequence at N frames")
-    p.add_argument("--seconds", type=float, default=30.0, help="length of each procedural motion, s (default 30)")
+    p.add_argument("--seed", type=opt.seed, default=0)
+    p.add_argument("--max-frames", type=opt.frames, metavar="N", help="cap every sequence at N frames")
+    p.add_argument("--seconds", type=opt.seconds, default=30.0, help="length of each procedural motion, s (default 30)")
     p.add_argument("--quat-order", choices=("xyzw", "wxyz"), default="xyzw",
                    help="quaternion order written in gt_skel_gbl_ori.txt (default xyzw; in the manifest)")
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    p.add_argument("--workers", type=opt.workers, default=1, metavar="N", help="worker processes (default 1)")
     p.add_argument("--engine", choices=("local", "ray"), default="local",
                    help="where shards run: 'local' (this machine, --workers processes) or 'ray' (one Ray task "
                         "per subject x sequence; needs pip install 'totalcap[ray]')")
@@ -41,9 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ray-output", choices=("shared", "driver"),
                    help="with --engine ray: 'shared' = workers write into --out (a folder every node sees), "
                         "'driver' = workers return the files and this process writes them (default shared)")
-    p.add_argument("--first-subject", type=int, default=1, metavar="K",
+    p.add_argument("--first-subject", type=opt.integer(1, 999, "a subject number"), default=1, metavar="K",
                    help="number the subjects from S<K> (default 1): e.g. --first-subject 4 --subjects 2 gives S4, S5")
-    p.add_argument("--sequences", metavar="LIST",
+    p.add_argument("--sequences", type=opt.text, metavar="LIST",
                    help="only these sequences, comma-separated (e.g. walking2,freestyle3,acting3)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--physics", action="store_true",
@@ -58,6 +61,8 @@ def run(args) -> int:
         raise UserError("--max-frames must be at least 1")
     if args.workers < 1:
         raise UserError("--workers must be at least 1")
+    if args.sequences is not None and not all(s.strip() for s in args.sequences.split(",")):
+        raise UserError(f"--sequences {args.sequences!r}: an empty name in the list")
     cfg = GenerateConfig(motions=tuple(args.motions), out=args.out, subjects=args.subjects, rig=args.rig,
                          first_subject=args.first_subject,
                          sequences=tuple(s.strip().lower() for s in args.sequences.split(",")) if args.sequences else None,

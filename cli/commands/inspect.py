@@ -2,7 +2,7 @@
 
 Reports the joints, frames and frame rate, the detected (or given) unit and up axis,
 the mapping onto the 21 TotalCapture joints (and which are missing), and the
-kinematic playback quality of the retargeted motion (:func:`totalcap.sim.studio.retarget.prepare_motion`,
+kinematic playback quality of the retargeted motion (:func:`totalcap.sim.studio.sources.load_motion`,
 60 fps, grounded) on the default humanoid:
 
 * ``playback_max_error_mm``: largest distance between MuJoCo's joint positions
@@ -33,52 +33,30 @@ from pathlib import Path
 
 import numpy as np
 
+from totalcap.cli import options as opt
 from totalcap.sim.core.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE.bvh", help="BVH file to inspect")
+    p.add_argument("file", type=opt.text, metavar="FILE.bvh", help="BVH file to inspect")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    p.add_argument("--unit", type=float, metavar="M", default=None,
+    p.add_argument("--unit", type=opt.positive, metavar="M", default=None,
                    help="metres per file unit (default: detected from the skeleton height)")
-    p.add_argument("--up", metavar="AXIS", default=None, help="the file's up axis: x, y, z, -y, -z (default: detected)")
-    p.add_argument("--map", metavar="FILE", default=None,
+    p.add_argument("--up", type=opt.text, metavar="AXIS", default=None,
+                   help="the file's up axis: x, y, z, -y, -z (default: detected)")
+    p.add_argument("--map", type=opt.text, metavar="FILE", default=None,
                    help="joint map file (JSON {TCJoint: SourceJoint} or two columns); default: detect the scheme")
     p.add_argument("--shape", default="default", help="humanoid body shape to play on (totalcap.sim.studio.humanoid.SUBJECT_SHAPES)")
     p.add_argument("--physics", action="store_true",
                    help="also play it through the physics simulation and report tracking, skate, penetration, residual")
 
 
-def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_map: dict | None = None,
-                shape=None, physics: bool = False) -> dict:
-    """The facts ``totalcap inspect`` prints, as a JSON-ready dict (see the module docstring).
+def _playback_quality(hum, motion) -> tuple[float, float, np.ndarray]:
+    """Play ``motion`` on the humanoid ``hum``: ``(largest distance in metres between a body or
+    end site and the motion's forward kinematics, deepest ground penetration in mm, foot points
+    (T, 4, 3) metres)``."""
+    from totalcap.sim.studio.playback import body_positions, foot_points, ground_penetration, iter_playback
 
-    Units: ``unit_m`` metres per file unit, ``fps`` the file's frame rate, distances in mm.
-    """
-    from totalcap.sim.formats.bvh import parse_bvh
-    from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
-    from totalcap.sim.studio.playback import (
-        body_positions,
-        foot_points,
-        foot_skate,
-        ground_penetration,
-        iter_playback,
-    )
-    from totalcap.sim.studio.retarget import prepare_motion
-    from totalcap.sim.core.topology import TC_JOINTS
-
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"no such file: {path}")
-    if unit_m is not None and not unit_m > 0:
-        raise UserError(f"--unit must be positive, got {unit_m}")
-    bvh = parse_bvh(path)
-    try:
-        src = bvh.to_motion(unit_m=unit_m, up=up)
-    except ValueError as e:   # an unknown --up axis
-        raise UserError(str(e)) from None
-    hum = compile_humanoid(shape or BodyShape(), floor=True)
-    motion, rep = prepare_motion(src, hum.skeleton, joint_map)
     sk = motion.skeleton
     pos, _ = motion.fk()
     bodies = list(hum.joint_names)
@@ -94,6 +72,34 @@ def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_
             err = max(err, float(np.linalg.norm(d.site_xpos[e_sid] - pos[i, e_idx], axis=1).max()))
         pen = max(pen, ground_penetration(hum, d))
         feet[i] = foot_points(hum, d)
+    return err, pen, feet
+
+
+def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_map: dict | None = None,
+                shape=None, physics: bool = False) -> dict:
+    """The facts ``totalcap inspect`` prints, as a JSON-ready dict (see the module docstring).
+
+    Units: ``unit_m`` metres per file unit, ``fps`` the file's frame rate, distances in mm.
+    """
+    from totalcap.sim.formats.bvh import parse_bvh
+    from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
+    from totalcap.sim.studio.playback import foot_skate
+    from totalcap.sim.studio.sources import load_motion
+    from totalcap.sim.core.topology import TC_JOINTS
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"no such file: {path}")
+    if unit_m is not None and not unit_m > 0:
+        raise UserError(f"--unit must be positive, got {unit_m}")
+    bvh = parse_bvh(path)
+    try:
+        src = bvh.to_motion(unit_m=unit_m, up=up)
+    except ValueError as e:   # an unknown --up axis
+        raise UserError(str(e)) from None
+    hum = compile_humanoid(shape or BodyShape(), floor=True)
+    motion, rep = load_motion(src, hum.skeleton, joint_map=joint_map)
+    err, pen, feet = _playback_quality(hum, motion)
     fps_src = 1.0 / bvh.frame_time if bvh.frame_time > 0 else float("nan")
     out = {
         "file": str(path),

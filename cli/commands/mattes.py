@@ -16,7 +16,9 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from totalcap.cli import options as opt
 from totalcap.sim.core.errors import FormatError, UserError, atomic_write_text
+from totalcap.sim.formats import layout
 
 _RANGE = re.compile(r"^(\d*):(\d*)$")
 _IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".exr", ".webp"}
@@ -24,28 +26,29 @@ _VIDEO_EXT = {".mp4", ".mkv", ".avi", ".mov"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--video", required=True, metavar="DIR",
+    p.add_argument("--video", type=opt.text, required=True, metavar="DIR",
                    help="folder searched (recursively) for TC_S{n}_{seq}_cam{k}.mp4, or one such video file")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (rerun to resume)")
-    p.add_argument("--background", default="median", metavar="median|session|FILE|DIR|A:B",
+    p.add_argument("--out", type=opt.text, required=True, metavar="DIR", help="output folder (rerun to resume)")
+    p.add_argument("--background", type=opt.text, default="median", metavar="median|session|FILE|DIR|A:B",
                    help="background model: 'median' (default: temporal median over frames sampled across each "
                         "video; needs a subject who moves about), 'session' (median over frames of every video "
                         "of the same camera under --video: for takes where the subject stays put), 'A:B' "
                         "(median of video frames A..B-1, a stretch without the subject), a clean-plate image or "
                         "video (one camera only), a folder of clean plates named with cam{k}, or a path "
                         "template with {cam} (and {subject}, {seq})")
-    p.add_argument("--subject", metavar="S", help="only this subject (S1, s1 or 1)")
-    p.add_argument("--seq", metavar="SEQ", help="only this sequence (e.g. walking2; any case)")
-    p.add_argument("--cameras", metavar="LIST", help="only these cameras, e.g. 1,3,5,7")
-    p.add_argument("--samples", type=int, default=25, metavar="N",
+    p.add_argument("--subject", type=opt.text, metavar="S", help="only this subject (S1, s1 or 1)")
+    p.add_argument("--seq", type=opt.text, metavar="SEQ", help="only this sequence (e.g. walking2; any case)")
+    p.add_argument("--cameras", type=opt.text, metavar="LIST", help="only these cameras, e.g. 1,3,5,7")
+    p.add_argument("--samples", type=opt.integer(1, 100000, "a number of frames"), default=25, metavar="N",
                    help="frames sampled for a median background (default 25)")
-    p.add_argument("--scale", type=float, default=1.0, metavar="F",
+    p.add_argument("--scale", type=opt.number(0.0, 1.0, lo_open=True, what="a fraction"), default=1.0, metavar="F",
                    help="process at this fraction of the video resolution (faster; mattes keep the full size)")
-    p.add_argument("--threshold", type=float, default=4.0, metavar="K",
+    p.add_argument("--threshold", type=opt.positive, default=4.0, metavar="K",
                    help="chromaticity threshold in units of the estimated background noise (default 4)")
-    p.add_argument("--shadow-min", type=float, default=0.45, metavar="A",
+    p.add_argument("--shadow-min", type=opt.number(0.0, 1.0, what="a brightness ratio"), default=0.45, metavar="A",
                    help="darkest brightness ratio a cast shadow gives the background (default 0.45)")
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="videos processed in parallel (default 1)")
+    p.add_argument("--workers", type=opt.workers, default=1, metavar="N",
+                   help="videos processed in parallel (default 1)")
     p.add_argument("--overwrite", action="store_true", help="recompute mattes that exist already")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -128,6 +131,40 @@ def run(args) -> int:
     if args.workers < 1:
         raise UserError("--workers must be at least 1")
     src, out_root = Path(args.video), Path(args.out)
+    videos = _selected_videos(args, src)
+    session = _session_backgrounds(args, src, out_root, videos, params) if args.background == "session" else {}
+    jobs, skipped = [], []
+    for subject, seq, cam, video, rel in videos:
+        out = out_root / rel / layout.matte_name(subject, seq, cam)
+        if out.exists() and not args.overwrite:
+            skipped.append(str(out))
+            continue
+        bg = args.background
+        if bg == "session":
+            bg = session[cam]
+        elif bg != "median" and not _RANGE.match(bg):
+            bg = str(_plate_for(bg, subject, seq, cam, len(videos)))
+        jobs.append({"video": str(video), "out": str(out), "background": bg, "params": asdict(params),
+                     "progress": not args.no_progress and args.workers == 1, "key": f"{subject}/{seq}/{cam}"})
+    done, failed = _run_jobs(jobs, args.workers, not args.no_progress)
+    _write_report(out_root, done, params)
+    for key, r in sorted(done.items()):
+        warn = "" if r["frames_in_header"] in (0, r["frames"]) else \
+            f"  (the container said {r['frames_in_header']} frames)"
+        print(f"{r['matte']}: {r['frames']} frames, foreground {100 * r['mean_foreground']:.1f} %, "
+              f"background {r['background']}{warn}")
+    if skipped:
+        print(f"{len(skipped)} matte(s) already there, kept (--overwrite recomputes them)")
+    for key, msg in sorted(failed.items()):
+        print(f"totalcap mattes: error: {msg}", file=sys.stderr)
+    if failed:
+        raise UserError(f"{len(failed)} of {len(jobs)} video(s) could not be processed (listed above)")
+    return 0
+
+
+def _selected_videos(args, src: Path) -> list:
+    """The camera videos under ``src`` that ``--subject``, ``--seq`` and ``--cameras`` select
+    (as :func:`_find_videos` lists them); a :class:`UserError` when none is left."""
     videos = _find_videos(src)
     if args.subject:
         videos = [v for v in videos if v[0] == _subject(args.subject)]
@@ -141,42 +178,38 @@ def run(args) -> int:
         videos = [v for v in videos if v[2] in want]
     if not videos:
         raise UserError(f"no camera videos (TC_S<n>_<seq>_cam<k>.mp4) under {src} match the selection")
+    return videos
+
+
+def _session_backgrounds(args, src: Path, out_root: Path, videos: list, params) -> dict:
+    """``--background session``: per camera with a matte to write, the background model of
+    every take of that camera under ``src`` (not only the selection)."""
+    from totalcap.sim.preprocess.bgsub import background_from_videos
 
     session: dict = {}
-    if args.background == "session":
-        from totalcap.sim.preprocess.bgsub import background_from_videos
+    every = _find_videos(src)                    # every take of each camera, not only the selection
+    todo = {cam for subject, seq, cam, _, rel in videos
+            if args.overwrite or not (out_root / rel / layout.matte_name(subject, seq, cam)).exists()}
+    for cam in sorted(todo, key=lambda c: int(c[3:])):
+        takes = [v[3] for v in every if v[2] == cam]
+        try:
+            session[cam] = background_from_videos(takes, params)
+        except FormatError as e:
+            raise UserError(f"--background session, {cam}: {e}") from None
+        if not args.no_progress:
+            print(f"{cam}: background = {session[cam].source}", file=sys.stderr)
+    return session
 
-        every = _find_videos(src)                    # every take of each camera, not only the selection
-        todo = {cam for subject, seq, cam, _, rel in videos
-                if args.overwrite or not (out_root / rel / f"TC_{subject}_{seq}_{cam}_matte.mkv").exists()}
-        for cam in sorted(todo, key=lambda c: int(c[3:])):
-            takes = [v[3] for v in every if v[2] == cam]
-            try:
-                session[cam] = background_from_videos(takes, params)
-            except FormatError as e:
-                raise UserError(f"--background session, {cam}: {e}") from None
-            if not args.no_progress:
-                print(f"{cam}: background = {session[cam].source}", file=sys.stderr)
-    jobs, skipped = [], []
-    for subject, seq, cam, video, rel in videos:
-        out = out_root / rel / f"TC_{subject}_{seq}_{cam}_matte.mkv"
-        if out.exists() and not args.overwrite:
-            skipped.append(str(out))
-            continue
-        bg = args.background
-        if bg == "session":
-            bg = session[cam]
-        elif bg != "median" and not _RANGE.match(bg):
-            bg = str(_plate_for(bg, subject, seq, cam, len(videos)))
-        jobs.append({"video": str(video), "out": str(out), "background": bg, "params": asdict(params),
-                     "progress": not args.no_progress and args.workers == 1, "key": f"{subject}/{seq}/{cam}"})
 
+def _run_jobs(jobs: list, workers: int, progress: bool) -> tuple[dict, dict]:
+    """Run :func:`_one` on every job, in this process or in ``workers`` spawned ones;
+    ``(done, failed)``: per job key, its result or the :class:`FormatError` message."""
     done, failed = {}, {}
     bar = None
-    if not args.no_progress and len(jobs) > 1:
+    if progress and len(jobs) > 1:
         from tqdm import tqdm
         bar = tqdm(total=len(jobs), desc="videos", unit="video")
-    if args.workers == 1:
+    if workers == 1:
         for job in jobs:
             try:
                 done[job["key"]] = _one(job)
@@ -188,7 +221,7 @@ def run(args) -> int:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as ex:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
             futs = {ex.submit(_one, job): job for job in jobs}
             for f in as_completed(futs):
                 job = futs[f]
@@ -200,7 +233,11 @@ def run(args) -> int:
                     bar.update(1)
     if bar is not None:
         bar.close()
+    return done, failed
 
+
+def _write_report(out_root: Path, done: dict, params) -> None:
+    """Merge the finished videos into ``out_root/mattes.json`` (kept when nothing was done)."""
     report_path = out_root / "mattes.json"
     report = {}
     if report_path.is_file():
@@ -214,15 +251,3 @@ def run(args) -> int:
                         "distortion with noise-adaptive thresholds and shadow suppression (totalcap.sim.preprocess.bgsub)")
     if done:
         atomic_write_text(report_path, json.dumps(report, indent=1, sort_keys=True) + "\n")
-    for key, r in sorted(done.items()):
-        warn = "" if r["frames_in_header"] in (0, r["frames"]) else \
-            f"  (the container said {r['frames_in_header']} frames)"
-        print(f"{r['matte']}: {r['frames']} frames, foreground {100 * r['mean_foreground']:.1f} %, "
-              f"background {r['background']}{warn}")
-    if skipped:
-        print(f"{len(skipped)} matte(s) already there, kept (--overwrite recomputes them)")
-    for key, msg in sorted(failed.items()):
-        print(f"totalcap mattes: error: {msg}", file=sys.stderr)
-    if failed:
-        raise UserError(f"{len(failed)} of {len(jobs)} video(s) could not be processed (listed above)")
-    return 0

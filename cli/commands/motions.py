@@ -10,14 +10,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from totalcap.cli import options as opt
 from totalcap.sim.core.errors import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, type=Path, help="output folder (created if missing)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (same seed -> same files)")
-    parser.add_argument("--seconds", type=float, default=30.0, help="length of each sequence, s (default 30)")
-    parser.add_argument("--height", type=float, default=1.75, help="subject height, m (default 1.75)")
+    parser.add_argument("--out", required=True, type=opt.path, help="output folder (created if missing)")
+    parser.add_argument("--seed", type=opt.seed, default=0, help="random seed (same seed -> same files)")
+    parser.add_argument("--seconds", type=opt.seconds, default=30.0, help="length of each sequence, s (default 30)")
+    parser.add_argument("--height", type=opt.positive, default=1.75, help="subject height, m (default 1.75)")
     parser.add_argument("--only", nargs="*", default=None, metavar="NAME",
                         help="write only these sequences (e.g. walking1 rom2)")
 

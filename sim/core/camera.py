@@ -1,4 +1,4 @@
-"""The one camera model (pinhole + one radial term) and ``calibration.cal`` I/O.
+"""The one camera model (pinhole + one radial term).
 
 Shared by the generator (rendering) and the estimator (visual hull).
 
@@ -12,19 +12,16 @@ Conventions:
       unconfirmed, ``k1`` there is about 1e-5 and negligible either way).
       Pixel centres are at integer coordinates: pixel (row v, column u) covers
       ``[u-0.5, u+0.5) x [v-0.5, v+0.5)``.
-    * ``calibration.cal`` stores ``R``, ``t`` in the **Vicon Y-up** frame in metres;
-      the reader converts with :data:`totalcap.sim.core.conventions.ZUP_TO_YUP`, the writer back.
+    * ``calibration.cal`` stores ``R``, ``t`` in the **Vicon Y-up** frame in metres; its
+      reader and writer (:mod:`totalcap.sim.formats.calibration`) convert.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 from totalcap.sim.core import conventions as cv
-from totalcap.sim.core.errors import FormatError, atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -126,75 +123,3 @@ def look_at(name: str, eye, target, width: int, height: int, f: float, up=(0.0, 
     R = np.stack([right, down, fwd])  # rows: camera axes in world coordinates
     return Camera(name, int(width), int(height), float(f), float(f), (width - 1) / 2.0, (height - 1) / 2.0,
                   float(k1), R, -R @ eye)
-
-
-# ---------------------------------------------------------------------------
-# calibration.cal
-# ---------------------------------------------------------------------------
-def _floats(path, lineno, line, n, field):
-    parts = line.split()
-    if len(parts) != n:
-        raise FormatError(path, lineno, f"{field}: expected {n} numbers, found {len(parts)}: {line.strip()!r}")
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        raise FormatError(path, lineno, f"{field}: not a number in {line.strip()!r}") from None
-    if not np.all(np.isfinite(vals)):
-        raise FormatError(path, lineno, f"{field}: NaN or inf in {line.strip()!r}")
-    return vals
-
-
-def read_calibration(path: str | os.PathLike) -> list[Camera]:
-    """Read a TotalCapture ``calibration.cal`` -> cameras in the internal Z-up frame.
-
-    File layout (FORMATS.md): ``num_cameras distortion_order`` then 7 lines per
-    camera: ``min_row max_row min_col max_col``; ``fx fy cx cy``; ``k``; three rows
-    of ``R``; ``t``, with ``p_cam = R p_vicon + t`` in metres, Vicon Y-up.
-    """
-    path = Path(path)
-    try:
-        lines = [(i + 1, l) for i, l in enumerate(path.read_text().splitlines()) if l.strip()]
-    except OSError as e:
-        raise FormatError(path, 0, f"cannot read: {e.strerror}") from None
-    if not lines:
-        raise FormatError(path, 1, "empty calibration file")
-    head = lines[0][1].split()
-    if len(head) < 1:
-        raise FormatError(path, lines[0][0], "header: expected 'num_cameras distortion_order'")
-    try:
-        n = int(head[0])
-    except ValueError:
-        raise FormatError(path, lines[0][0], f"header: number of cameras is not an integer: {head[0]!r}") from None
-    if len(lines) < 1 + 7 * n:
-        raise FormatError(path, lines[-1][0], f"expected {n} cameras of 7 lines each, file ends early")
-    cams = []
-    for c in range(n):
-        L = lines[1 + 7 * c: 8 + 7 * c]
-        r0, r1, c0, c1 = _floats(path, *L[0], 4, "image bounds (min_row max_row min_col max_col)")
-        fx, fy, cx, cy = _floats(path, *L[1], 4, "intrinsics (fx fy cx cy)")
-        (k,) = _floats(path, *L[2], 1, "distortion")
-        R = np.array([_floats(path, *L[3 + i], 3, f"rotation row {i + 1}") for i in range(3)])
-        t = np.array(_floats(path, *L[6], 3, "translation"))
-        if abs(np.linalg.det(R) - 1.0) > 1e-3:
-            raise FormatError(path, L[3][0], f"rotation of camera {c + 1} is not a rotation (det {np.linalg.det(R):.4f})")
-        cams.append(Camera(f"cam{c + 1}", int(c1 - c0 + 1), int(r1 - r0 + 1), fx, fy, cx, cy, k,
-                           R @ cv.ZUP_TO_YUP, t))
-    return cams
-
-
-def format_calibration(cams: list[Camera]) -> str:
-    """Text of a ``calibration.cal`` for ``cams`` (converted back to the Vicon Y-up frame)."""
-    out = [f"{len(cams)} 1"]
-    for c in cams:
-        R = np.asarray(c.R) @ cv.YUP_TO_ZUP
-        out.append(f"0 {c.height - 1} 0 {c.width - 1}")
-        out.append(f"{c.fx!r} {c.fy!r} {c.cx!r} {c.cy!r}")
-        out.append(f"{c.k1!r}")
-        out += [" ".join(repr(float(x)) for x in row) for row in R]
-        out.append(" ".join(repr(float(x)) for x in c.t))
-    return "\n".join(out) + "\n"
-
-
-def write_calibration(path: str | os.PathLike, cams: list[Camera]) -> None:
-    """Write ``calibration.cal`` atomically (see :func:`read_calibration` for the layout)."""
-    atomic_write_text(path, format_calibration(cams))

@@ -41,6 +41,14 @@ reported in ``meta['translation_channels'][joint]``:
 * ``'mean'``: the values vary and the joint cannot be absorbed: the mean becomes
   the offset and ``max_deviation_m`` says how far the file's positions are lost.
 
+Checked ranges (:mod:`totalcap.sim.formats.text`)
+-------------------------------------------------
+The file is UTF-8 (a byte-order mark dropped). Joints nest at most :data:`MAX_DEPTH` levels;
+``OFFSET`` values and position channels are within ±1e7 file units (10 km in millimetres),
+rotation channels within ±:data:`MAX_ROTATION_DEG` degrees, ``Frame Time`` within
+:data:`~totalcap.sim.formats.text.FRAME_TIME_S`; once the unit is known,
+:meth:`BVHFile.to_motion` checks positions against ±10 km.
+
 Unit and up-axis detection (:func:`detect_unit`, :func:`detect_up_axis`)
 ------------------------------------------------------------------------
 Both look at the file's own forward kinematics (translations per frame) on up to
@@ -73,6 +81,7 @@ from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.errors import FormatError, atomic_write_text
 from totalcap.sim.core.motion import Motion
 from totalcap.sim.core.skeleton import Skeleton, forward_kinematics
+from totalcap.sim.formats import text as tx
 
 __all__ = ["BVHFile", "parse_bvh", "detect_unit", "detect_up_axis", "standing_height", "read_bvh", "write_bvh",
            "UNITS_M"]
@@ -83,6 +92,12 @@ UNITS_M: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": cv.INCH,
 _TYPICAL_HEIGHT_M = 1.7
 _CONSTANT_TOL_M = 1e-4
 _DETECT_FRAMES = 64
+
+MAX_DEPTH = 256
+"""Deepest accepted joint nesting (real skeletons are under 30 levels deep)."""
+MAX_ROTATION_DEG = 1e6
+"""Largest accepted ``|rotation channel|``, degrees."""
+_MAX_FILE_UNITS = tx.MAX_POSITION_M / 0.001  # the smallest unit of UNITS_M is the millimetre
 
 _CHANNELS = {f"{a}{kind}".lower(): f"{a}{kind}" for a in "XYZ" for kind in ("position", "rotation")}
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
@@ -202,6 +217,7 @@ class BVHFile:
         unit_m = detect_unit(self, up) if unit_m is None else float(unit_m)
         if not unit_m > 0:
             raise ValueError(f"unit_m must be positive, got {unit_m}")
+        self._check_extent(unit_m)
 
         lq = self.local_rotations()
         tr = self.local_translations()
@@ -238,6 +254,15 @@ class BVHFile:
         }
         return Motion(skel, root_pos @ A.T * unit_m, cv.quat_mul(cv.quat_mul(qA, lq), cv.quat_conj(qA)),
                       fps=fps, name=Path(self.path).stem, meta=meta)
+
+    def _check_extent(self, unit_m: float) -> None:
+        """FormatError when an offset or a root position lies beyond ±MAX_POSITION_M metres."""
+        lim = tx.MAX_POSITION_M / unit_m
+        tr = self.local_translations()
+        for what, v in (("OFFSET", self.offsets), ("position channels", tr)):
+            if v.size and np.abs(v).max() > lim:
+                raise FormatError(self.path, None, f"{what}: {np.abs(v).max():g} file units = "
+                                                   f"{np.abs(v).max() * unit_m:g} m, beyond ±{tx.MAX_POSITION_M:g} m")
 
     def _ancestors(self, j: int) -> list[int]:
         out, p = [], int(self.parents[j])
@@ -302,14 +327,6 @@ def _split_lines(text: str) -> list[str]:
     return [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
 
 
-def _read_text(path: Path) -> str:
-    data = path.read_bytes()
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        return data.decode("latin-1")
-
-
 class _Parser:
     def __init__(self, path, lines):
         self.path = str(path)
@@ -372,6 +389,7 @@ class _Parser:
             raise self.err(line, f"{field}: not a number in {' '.join(words)!r}") from None
         if not np.all(np.isfinite(v)):
             raise self.err(line, f"{field}: NaN or infinite value")
+        tx.check_range(v, self.path, line, field, -_MAX_FILE_UNITS, _MAX_FILE_UNITS)
         return v
 
     def parse(self):
@@ -381,13 +399,14 @@ class _Parser:
         tok, line = self.next()
         if tok.upper() != "ROOT":
             raise self.err(line, f"expected 'ROOT', found '{tok}'")
-        self.joint(line, -1, "ROOT")
+        self.hierarchy(line)
         tok, line = self.peek()
         if tok != "MOTION":
             raise self.err(line, f"unexpected '{tok}' after the ROOT joint (only one ROOT is supported)"
                            if tok.upper() == "ROOT" else f"expected 'MOTION' after the hierarchy, found '{tok}'")
 
-    def joint(self, line, parent, kind):
+    def open_joint(self, line, parent, kind) -> tuple[int, str, int]:
+        """Declare the joint named on ``line`` and read its ``{`` -> ``(index, kind, line)``."""
         name = " ".join(self.rest_of_line(line))
         if not name:
             raise self.err(line, f"{kind}: missing joint name")
@@ -402,18 +421,28 @@ class _Parser:
         self.lines.append(line)
         self.end_of.append(None)
         self.expect("{", f"{kind} {name}")
-        while True:
+        return j, kind, line
+
+    def hierarchy(self, line):
+        """The ROOT declared on ``line`` and everything under it (a stack, not recursion)."""
+        stack = [self.open_joint(line, -1, "ROOT")]
+        while stack:
+            j, kind, jline = stack[-1]
+            name = self.names[j]
             tok, tline = self.next()
             up = tok.upper()
             if tok == "}":
-                break
-            if up == "OFFSET":
+                self.check_complete(j, kind)
+                stack.pop()
+            elif up == "OFFSET":
                 self.offsets[j] = self.numbers(tline, 3, f"OFFSET of {name}")
             elif up == "CHANNELS":
                 self.channels[j] = self.channel_list(tline, name)
             elif up == "JOINT":
                 self.check_complete(j, kind)
-                self.joint(tline, j, "JOINT")
+                if len(stack) >= MAX_DEPTH:
+                    raise self.err(tline, f"JOINT nested more than {MAX_DEPTH} levels deep")
+                stack.append(self.open_joint(tline, j, "JOINT"))
             elif up == "END":
                 self.check_complete(j, kind)
                 tok2, _ = self.next()
@@ -421,10 +450,9 @@ class _Parser:
                     raise self.err(tline, f"expected 'End Site', found 'End {tok2}'")
                 self.end_site(tline, j)
             elif tok == "MOTION" or tok == "<end of file>":
-                raise self.err(tline, f"missing '}}' closing {kind} {name} (opened at line {line})")
+                raise self.err(tline, f"missing '}}' closing {kind} {name} (opened at line {jline})")
             else:
                 raise self.err(tline, f"{kind} {name}: unexpected '{tok}'")
-        self.check_complete(j, kind)
 
     def check_complete(self, j, kind):
         if self.offsets[j] is None:
@@ -488,20 +516,8 @@ def _is_float(w: str) -> bool:
         return False
 
 
-def parse_bvh(path) -> BVHFile:
-    """Read a BVH file into a :class:`BVHFile` (file units, file axes, degrees).
-
-    Accepts any channel order per joint, 0-6 channels per joint, blank lines,
-    CRLF / LF / CR line ends, tabs, braces on the keyword's line or their own.
-    Raises :class:`totalcap.sim.core.errors.FormatError` naming the file and 1-based line.
-    """
-    path = Path(path)
-    try:
-        lines = _split_lines(_read_text(path))
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read: {e.strerror or e}") from None
-    p = _Parser(path, lines)
-    p.parse()
+def _name_end_sites(p: _Parser) -> list[str]:
+    """Name the end sites ``<Parent>_End`` (``_End1``... when taken) -> their names."""
     taken = {n for n in p.names if n is not None}
     end_sites = []
     for j, par in enumerate(p.end_of):
@@ -515,40 +531,47 @@ def parse_bvh(path) -> BVHFile:
         taken.add(name)
         p.names[j] = name
         end_sites.append(name)
+    return end_sites
 
-    # MOTION block
-    m = p.motion_line
-    n_lines = len(lines)
 
-    def header(idx, regex, field):
-        start = idx  # 1-based number of the line before
-        while idx < n_lines and not lines[idx].strip():
-            idx += 1
-        if idx >= n_lines:
-            raise FormatError(path, start, f"{field}: missing (end of file)")
-        mt = re.match(regex, lines[idx], re.IGNORECASE)
-        if not mt:
-            raise FormatError(path, idx + 1, f"{field}: expected '{field} <value>', found {lines[idx].strip()!r}")
-        return idx, mt.group(1)
+def _header_line(path: Path, lines: list[str], idx: int, regex: str, field: str) -> tuple[int, str]:
+    """The first non-blank line from 0-based ``idx`` on, matched by ``regex`` -> (its index, group 1)."""
+    start = idx  # 1-based number of the line before
+    while idx < len(lines) and not lines[idx].strip():
+        idx += 1
+    if idx >= len(lines):
+        raise FormatError(path, start, f"{field}: missing (end of file)")
+    mt = re.match(regex, lines[idx], re.IGNORECASE)
+    if not mt:
+        raise FormatError(path, idx + 1, f"{field}: expected '{field} <value>', found {lines[idx].strip()!r}")
+    return idx, mt.group(1)
 
-    i, s = header(m, r"\s*Frames\s*:\s*(\S+)\s*$", "Frames:")
+
+def _motion_header(path: Path, lines: list[str], m: int) -> tuple[int, int, float]:
+    """``Frames:`` and ``Frame Time:`` after the MOTION line ``m`` -> (index of the last header line, T, dt)."""
+    i, s = _header_line(path, lines, m, r"\s*Frames\s*:\s*(\S+)\s*$", "Frames:")
     try:
         T = int(s)
     except ValueError:
         raise FormatError(path, i + 1, f"Frames: {s!r} is not an integer") from None
-    if T <= 0:
-        raise FormatError(path, i + 1, f"Frames: must be positive, got {T}")
-    i, s = header(i + 1, r"\s*Frame\s+Time\s*:\s*(\S+)\s*$", "Frame Time:")
+    if not 0 < T <= tx.MAX_COUNT:
+        raise FormatError(path, i + 1, f"Frames: must be positive, got {T}" if T <= 0 else
+                          f"Frames: {T} is more than {tx.MAX_COUNT}")
+    i, s = _header_line(path, lines, i + 1, r"\s*Frame\s+Time\s*:\s*(\S+)\s*$", "Frame Time:")
     try:
         frame_time = float(s)
     except ValueError:
         raise FormatError(path, i + 1, f"Frame Time: {s!r} is not a number") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise FormatError(path, i + 1, f"Frame Time: must be a positive number of seconds, got {s}")
+    tx.check_range(frame_time, path, i + 1, "Frame Time", *tx.FRAME_TIME_S, "s")
+    return i, T, frame_time
 
-    C = sum(len(c) for c in p.channels)
+
+def _motion_values(path: Path, lines: list[str], i: int, T: int, C: int, channels) -> np.ndarray:
+    """The ``T`` frame lines after line index ``i``, ``C`` values each -> ``(T, C)`` checked values."""
     rows, row_lines = [], []
-    for k in range(i + 1, n_lines):
+    for k in range(i + 1, len(lines)):
         w = lines[k].split()
         if not w:
             continue
@@ -576,6 +599,31 @@ def parse_bvh(path) -> BVHFile:
     if np.any(bad):
         r = int(np.nonzero(bad.any(1))[0][0])
         raise FormatError(path, row_lines[r], f"frame {r + 1}: NaN or infinite value")
+    lim = np.array([_MAX_FILE_UNITS if c.endswith("position") else MAX_ROTATION_DEG for ch in channels for c in ch])
+    bad = np.abs(values) > lim
+    if np.any(bad):
+        r, c = (int(a[0]) for a in np.nonzero(bad))
+        name = [c_ for ch in channels for c_ in ch][c]
+        raise FormatError(path, row_lines[r], f"frame {r + 1}: {name} value {values[r, c]:g} is out of range "
+                                              f"[-{lim[c]:g}, {lim[c]:g}]")
+    return values
+
+
+def parse_bvh(path) -> BVHFile:
+    """Read a BVH file into a :class:`BVHFile` (file units, file axes, degrees).
+
+    Accepts any channel order per joint, 0-6 channels per joint, blank lines,
+    CRLF / LF / CR line ends, tabs, braces on the keyword's line or their own.
+    Raises :class:`totalcap.sim.core.errors.FormatError` naming the file and 1-based line
+    (also for a file that is not UTF-8 and for the ranges of the module docstring).
+    """
+    path = Path(path)
+    lines = _split_lines(tx.read_text(path))
+    p = _Parser(path, lines)
+    p.parse()
+    end_sites = _name_end_sites(p)
+    i, T, frame_time = _motion_header(path, lines, p.motion_line)
+    values = _motion_values(path, lines, i, T, sum(len(c) for c in p.channels), p.channels)
     return BVHFile(str(path), tuple(p.names), np.array(p.parents, dtype=int), np.array(p.offsets, dtype=float),
                    tuple(p.channels), tuple(end_sites), frame_time, values, tuple(p.lines))
 

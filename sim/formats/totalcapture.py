@@ -15,10 +15,17 @@ The file conventions (FORMATS.md) are converted **here and nowhere else**:
 * ``*_calib_imu_ref.txt`` / ``*_calib_imu_bone.txt``: ``Name x y z w`` (scalar last) in
   the Vicon frame: ``R_bone_vicon = R_ref @ R_imu @ R_ib.T``. :func:`read_imu_calibration`
   returns the file's rotations (w x y z, Vicon frame); :func:`load_sequence` converts them to
-  the internal frame (``R_ref_int = YUP_TO_ZUP @ R_ref``, ``R_ib_int = YUP_TO_ZUP @ R_ib``) so
+  the internal frame with :func:`imu_calibration_to_internal` (``R_ref_int = YUP_TO_ZUP @ R_ref``,
+  ``R_ib_int = YUP_TO_ZUP @ R_ib``; :func:`imu_calibration_to_vicon` is the inverse) so
   that ``R_bone_int = R_ref_int @ R_imu @ R_ib_int.T`` gives :attr:`Sequence.gt_ori`.
-* ``calibration.cal``: :func:`totalcap.sim.core.camera.read_calibration` (cameras in the internal frame).
-* Matte videos: :mod:`totalcap.sim.formats.mattes`.
+* ``calibration.cal``: :func:`totalcap.sim.formats.calibration.read_calibration` (cameras in the
+  internal frame). Matte videos: :mod:`totalcap.sim.formats.mattes`. File names:
+  :mod:`totalcap.sim.formats.layout`.
+
+Every text file is read through :mod:`totalcap.sim.formats.text` (UTF-8, a byte-order mark
+dropped; numbers finite and in range): a problem is a :class:`FormatError` naming the file,
+line and field. Positions are accepted up to ``±MAX_POSITION_M`` (10 km), sensor values up to
+``±MAX_SENSOR_VALUE``; a ground-truth file needs at least one frame.
 
 Writers stream (one frame at a time, memory flat), write under a temporary name and rename
 onto the final name when closed; leaving a ``with`` block by an exception removes the
@@ -26,18 +33,20 @@ temporary file.
 """
 from __future__ import annotations
 
-import json
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from totalcap.sim.core import conventions as cv
-from totalcap.sim.core.camera import Camera, read_calibration
+from totalcap.sim.core.camera import Camera
 from totalcap.sim.core.errors import FormatError, atomic_path
 from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
+from totalcap.sim.formats import layout
+from totalcap.sim.formats import text as tx
+from totalcap.sim.formats.alignment import Alignment, align_streams
+from totalcap.sim.formats.calibration import read_calibration
 from totalcap.sim.formats.mattes import MatteReader, StreamWriter
 
 QUAT_ORDERS = ("xyzw", "wxyz")
@@ -49,6 +58,8 @@ POS_DECIMALS = 8
 """Decimals of inches written in ``gt_skel_gbl_pos.txt`` (5e-9 in = 1.3e-10 m)."""
 QUAT_DECIMALS = 10
 IMU_DECIMALS = 8
+MAX_SENSOR_VALUE = 1e6
+"""Largest accepted ``|value|`` in a ``.sensors`` file (m/s², rad/s, a.u., quaternion components)."""
 
 _Q_Y2Z = cv.mat_to_quat(cv.YUP_TO_ZUP)  # w x y z of the Y-up -> Z-up rotation
 
@@ -65,6 +76,18 @@ def vicon_to_internal_quat(q: np.ndarray) -> np.ndarray:
 def internal_to_vicon_quat(q: np.ndarray) -> np.ndarray:
     """Inverse of :func:`vicon_to_internal_quat`."""
     return cv.quat_mul(cv.quat_mul(cv.quat_conj(_Q_Y2Z), q), _Q_Y2Z)
+
+
+def imu_calibration_to_internal(q: np.ndarray) -> np.ndarray:
+    """An IMU calibration rotation ``(..., 4)`` w x y z as the files hold it (``R_ref`` or ``R_ib``
+    of ``R_bone_vicon = R_ref R_imu R_ibᵀ``, Vicon Y-up frame) -> the internal one,
+    ``YUP_TO_ZUP · R``, so that ``R_ref_int R_imu R_ib_intᵀ`` is the bone rotation in the Z-up frame."""
+    return cv.quat_mul(_Q_Y2Z, q)
+
+
+def imu_calibration_to_vicon(q: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`imu_calibration_to_internal` (``ZUP_TO_YUP · R``)."""
+    return cv.quat_mul(cv.quat_conj(_Q_Y2Z), q)
 
 
 def _check_order(order: str) -> str:
@@ -131,8 +154,8 @@ class GroundTruthWriter(_Stream):
     def __init__(self, folder: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER):
         folder = Path(folder)
         self.quat_order = _check_order(quat_order)
-        self._pos = _AtomicText(folder / "gt_skel_gbl_pos.txt")
-        self._ori = _AtomicText(folder / "gt_skel_gbl_ori.txt")
+        self._pos = _AtomicText(folder / layout.GT_POS)
+        self._ori = _AtomicText(folder / layout.GT_ORI)
         self._pos.write(_HEADER)
         self._ori.write(_HEADER)
         self.frames = 0
@@ -176,49 +199,61 @@ def write_ground_truth(folder, pos: np.ndarray, quat: np.ndarray, quat_order: st
             w.write(p, q)
 
 
-def _read_gt(path: Path, width: int, what: str) -> np.ndarray:
-    """Parse a ground-truth file -> ``(T, 21, width)`` in file units, columns in TC_JOINTS order."""
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read: {e.strerror}") from None
-    lines = text.splitlines()
-    if not lines:
-        raise FormatError(path, 1, "header: empty file, expected the 21 joint names")
-    names = [n.strip() for n in lines[0].split("\t") if n.strip()]
+def _gt_columns(path: Path, header: str) -> tuple[list[str], list[int]]:
+    """The header's joint names and, per TC_JOINTS joint, its column."""
+    names = [n.strip() for n in header.split("\t") if n.strip()]
     lower = [n.lower() for n in names]
     missing = [j for j in TC_JOINTS if j.lower() not in lower]
     if missing:
         raise FormatError(path, 1, f"header: joints missing: {missing}")
-    order = [lower.index(j.lower()) for j in TC_JOINTS]
-    nj = len(names)
+    return names, [lower.index(j.lower()) for j in TC_JOINTS]
+
+
+def _gt_row(path: Path, ln: int, line: str, names: list[str], width: int, what: str) -> np.ndarray:
+    """One frame line -> ``(len(names), width)`` in file units."""
+    fields = [f for f in line.split("\t") if f.strip()]
+    if len(fields) != len(names):
+        raise FormatError(path, ln, f"{what}: expected {len(names)} tab-separated joint fields, found {len(fields)}")
+    row = np.empty((len(names), width))
+    for j, f in enumerate(fields):
+        parts = f.split()
+        if len(parts) != width:
+            raise FormatError(path, ln, f"{what} of {names[j]}: expected {width} numbers, found {len(parts)}")
+        try:
+            row[j] = [float(x) for x in parts]
+        except ValueError:
+            raise FormatError(path, ln, f"{what} of {names[j]}: not a number in {f.strip()!r}") from None
+    if not np.all(np.isfinite(row)):
+        j = int(np.nonzero(~np.isfinite(row).all(1))[0][0])
+        raise FormatError(path, ln, f"{what} of {names[j]}: NaN or inf")
+    return row
+
+
+def _read_gt(path: Path, width: int, what: str, limit: float = np.inf) -> np.ndarray:
+    """Parse a ground-truth file -> ``(T >= 1, 21, width)`` in file units, columns in TC_JOINTS
+    order, every value within ``±limit``."""
+    lines = tx.read_lines(path)
+    if not lines:
+        raise FormatError(path, 1, "header: empty file, expected the 21 joint names")
+    names, order = _gt_columns(path, lines[0])
     rows = []
     for ln, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        fields = [f for f in line.split("\t") if f.strip()]
-        if len(fields) != nj:
-            raise FormatError(path, ln, f"{what}: expected {nj} tab-separated joint fields, found {len(fields)}")
-        row = np.empty((nj, width))
-        for j, f in enumerate(fields):
-            parts = f.split()
-            if len(parts) != width:
-                raise FormatError(path, ln, f"{what} of {names[j]}: expected {width} numbers, found {len(parts)}")
-            try:
-                row[j] = [float(x) for x in parts]
-            except ValueError:
-                raise FormatError(path, ln, f"{what} of {names[j]}: not a number in {f.strip()!r}") from None
-        if not np.all(np.isfinite(row)):
-            j = int(np.nonzero(~np.isfinite(row).all(1))[0][0])
-            raise FormatError(path, ln, f"{what} of {names[j]}: NaN or inf")
-        rows.append(row[order])
+        if line.strip():
+            row = _gt_row(path, ln, line, names, width, what)
+            if np.any(np.abs(row) > limit):
+                j = int(np.nonzero((np.abs(row) > limit).any(1))[0][0])
+                raise FormatError(path, ln, f"{what} of {names[j]}: {np.abs(row[j]).max():g} is out of range "
+                                            f"[-{limit:g}, {limit:g}]")
+            rows.append(row[order])
+    if not rows:
+        raise FormatError(path, 2, f"{what}: no frames (the file holds only its header)")
     return np.array(rows).reshape(len(rows), len(TC_JOINTS), width)
 
 
 def read_gt_pos(path: str | os.PathLike) -> np.ndarray:
     """``gt_skel_gbl_pos.txt`` -> joint positions ``(T, 21, 3)``, **metres, internal Z-up**,
     joints in :data:`totalcap.sim.core.topology.TC_JOINTS` order (the header's names decide the columns)."""
-    p = _read_gt(Path(path), 3, "position")
+    p = _read_gt(Path(path), 3, "position", tx.MAX_POSITION_M / cv.INCH)
     return cv.yup_to_zup_points(p * cv.INCH)
 
 
@@ -230,7 +265,8 @@ def read_gt_ori(path: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER) -
     q = _read_gt(path, 4, "quaternion")
     if _check_order(quat_order) == "xyzw":
         q = q[..., [3, 0, 1, 2]]
-    n = np.linalg.norm(q, axis=-1)
+    with np.errstate(over="ignore"):
+        n = np.linalg.norm(q, axis=-1)
     if q.size and np.any(np.abs(n - 1.0) > 1e-3):
         t, j = (int(a[0]) for a in np.nonzero(np.abs(n - 1.0) > 1e-3))
         raise FormatError(path, t + 2, f"quaternion of {TC_JOINTS[j]}: norm {n[t, j]:.4f}, not a unit quaternion")
@@ -339,68 +375,60 @@ def write_sensors(path, imu: ImuData, variant: str = "aux") -> None:
                     None if imu.mag is None else imu.mag[t])
 
 
-def read_sensors(path: str | os.PathLike) -> ImuData:
-    """Read a ``.sensors`` file (either variant, told apart by the number of values).
-
-    Layout: ``S<TAB>N``; per frame a line with the 1-based frame index, then ``S`` lines
-    ``Name<TAB>values`` (values separated by tabs or spaces). Sensors are reordered to
-    :data:`totalcap.sim.core.topology.TC_SENSORS` when the file has exactly those names (any case).
-    """
-    path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read: {e.strerror}") from None
-    lines = [(i + 1, l) for i, l in enumerate(lines) if l.strip()]
+def _sensors_header(path: Path, lines: list[tuple[int, str]]) -> tuple[int, int]:
+    """``(S, N)`` from the header line ``S<TAB>N``, checking that the body holds ``N (S + 1)`` lines."""
     if not lines:
         raise FormatError(path, 1, "header: empty file, expected 'num_sensors<TAB>num_frames'")
-    head = lines[0][1].split()
+    ln, head = lines[0][0], lines[0][1].split()
+    if len(head) < 2:
+        raise FormatError(path, ln, f"header: expected 'num_sensors<TAB>num_frames', got {lines[0][1]!r}")
     try:
         S, N = int(head[0]), int(head[1])
-    except (ValueError, IndexError):
-        raise FormatError(path, lines[0][0], f"header: expected 'num_sensors<TAB>num_frames', got {lines[0][1]!r}") from None
-    if S <= 0 or N < 0:
-        raise FormatError(path, lines[0][0], f"header: bad counts {S} sensors, {N} frames")
+    except ValueError:
+        raise FormatError(path, ln, f"header: expected 'num_sensors<TAB>num_frames', got {lines[0][1]!r}") from None
+    if not (0 < S <= 10_000 and 0 <= N <= tx.MAX_COUNT):
+        raise FormatError(path, ln, f"header: bad counts {S} sensors, {N} frames")
     body = lines[1:]
     if len(body) != N * (S + 1):
         frames_found = len(body) / (S + 1)
-        raise FormatError(path, body[-1][0] if body else lines[0][0],
+        raise FormatError(path, body[-1][0] if body else ln,
                           f"frames: header says {N} frames of {S} sensors, the file holds {frames_found:g}")
-    names: list[str] | None = None
-    width = None
-    vals = np.empty((N, S, 13))
-    for t in range(N):
-        ln, idx_line = body[t * (S + 1)]
+    return S, N
+
+
+def _sensors_frame(path: Path, t: int, block: list[tuple[int, str]], out: np.ndarray, width: int | None):
+    """Parse frame ``t``'s index line and sensor lines into ``out (S, 13)`` -> (names, width)."""
+    ln, idx_line = block[0]
+    try:
+        idx = int(idx_line.split()[0])
+    except ValueError:
+        raise FormatError(path, ln, f"frame index: expected an integer, got {idx_line.strip()!r}") from None
+    if idx != t + 1:
+        raise FormatError(path, ln, f"frame index: expected {t + 1}, got {idx}")
+    names = []
+    for s, (ln, line) in enumerate(block[1:]):
+        parts = line.split()
+        nm = parts[0]
+        names.append(nm)
+        if width is None:
+            width = len(parts) - 1
+            if width not in (7, 13):
+                raise FormatError(path, ln, f"values of {nm}: expected 7 (Xsens) or 13 (AuxFields) numbers, "
+                                            f"found {width}")
+        if len(parts) - 1 != width:
+            raise FormatError(path, ln, f"values of {nm}: expected {width} numbers, found {len(parts) - 1}")
         try:
-            idx = int(idx_line.split()[0])
+            out[s, :width] = [float(x) for x in parts[1:]]
         except ValueError:
-            raise FormatError(path, ln, f"frame index: expected an integer, got {idx_line.strip()!r}") from None
-        if idx != t + 1:
-            raise FormatError(path, ln, f"frame index: expected {t + 1}, got {idx}")
-        frame_names = []
-        for s in range(S):
-            ln, line = body[t * (S + 1) + 1 + s]
-            parts = line.split()
-            nm = parts[0]
-            frame_names.append(nm)
-            if width is None:
-                width = len(parts) - 1
-                if width not in (7, 13):
-                    raise FormatError(path, ln, f"values of {nm}: expected 7 (Xsens) or 13 (AuxFields) numbers, "
-                                                f"found {width}")
-            if len(parts) - 1 != width:
-                raise FormatError(path, ln, f"values of {nm}: expected {width} numbers, found {len(parts) - 1}")
-            try:
-                vals[t, s, :width] = [float(x) for x in parts[1:]]
-            except ValueError:
-                raise FormatError(path, ln, f"values of {nm}: not a number in {line.strip()!r}") from None
-        if names is None:
-            names = frame_names
-        elif frame_names != names:
-            raise FormatError(path, ln, f"sensor names: frame {t + 1} lists {frame_names}, frame 1 listed {names}")
-    if names is None:
-        names = list(TC_SENSORS[:S]) if S <= len(TC_SENSORS) else [f"sensor{i + 1}" for i in range(S)]
-        width = 13
+            raise FormatError(path, ln, f"values of {nm}: not a number in {line.strip()!r}") from None
+        if np.any(np.isinf(out[s, :width]) | (np.abs(out[s, :width]) > MAX_SENSOR_VALUE)):
+            raise FormatError(path, ln, f"values of {nm}: a value is infinite or beyond ±{MAX_SENSOR_VALUE:g} "
+                                        f"(a lost sample is written 'nan')")
+    return names, width
+
+
+def _imu_data(names: list[str], vals: np.ndarray, width: int) -> ImuData:
+    """``vals (N, S, 13)`` as read -> :class:`ImuData` (TC_SENSORS order when those are the names)."""
     lower = [n.lower() for n in names]
     if sorted(lower) == sorted(s.lower() for s in TC_SENSORS):
         order = [lower.index(s.lower()) for s in TC_SENSORS]
@@ -413,6 +441,35 @@ def read_sensors(path: str | os.PathLike) -> ImuData:
     valid &= n[..., 0] > 0
     return ImuData(tuple(names), quat, vals[..., 4:7], vals[..., 7:10] if width == 13 else None,
                    vals[..., 10:13] if width == 13 else None, valid)
+
+
+def read_sensors(path: str | os.PathLike) -> ImuData:
+    """Read a ``.sensors`` file (either variant, told apart by the number of values).
+
+    Layout: ``S<TAB>N``; per frame a line with the 1-based frame index, then ``S`` lines
+    ``Name<TAB>values`` (values separated by tabs or spaces; ``nan`` = a lost sample, other
+    values finite within ``±MAX_SENSOR_VALUE``). Sensors are reordered to
+    :data:`totalcap.sim.core.topology.TC_SENSORS` when the file has exactly those names (any case).
+    """
+    path = Path(path)
+    lines = tx.numbered_lines(path)
+    S, N = _sensors_header(path, lines)
+    body = lines[1:]
+    names: list[str] | None = None
+    width = None
+    vals = np.empty((N, S, 13))
+    for t in range(N):
+        block = body[t * (S + 1):(t + 1) * (S + 1)]
+        frame_names, width = _sensors_frame(path, t, block, vals[t], width)
+        if names is None:
+            names = frame_names
+        elif frame_names != names:
+            raise FormatError(path, block[-1][0], f"sensor names: frame {t + 1} lists {frame_names}, "
+                                                  f"frame 1 listed {names}")
+    if names is None:
+        names = list(TC_SENSORS[:S]) if S <= len(TC_SENSORS) else [f"sensor{i + 1}" for i in range(S)]
+        width = 13
+    return _imu_data(names, vals, width)
 
 
 # ---------------------------------------------------------------------------
@@ -441,10 +498,7 @@ def read_imu_calibration(path: str | os.PathLike) -> tuple[tuple[str, ...], np.n
     """Read an IMU calibration file -> ``(names, quat (S, 4) w x y z)`` as in the file (Vicon
     frame), reordered to :data:`totalcap.sim.core.topology.TC_SENSORS` when the file has those sensors."""
     path = Path(path)
-    try:
-        lines = [(i + 1, l) for i, l in enumerate(path.read_text().splitlines()) if l.strip()]
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read: {e.strerror}") from None
+    lines = tx.numbered_lines(path)
     if not lines:
         raise FormatError(path, 1, "header: empty file, expected the number of sensors")
     try:
@@ -463,7 +517,8 @@ def read_imu_calibration(path: str | os.PathLike) -> tuple[tuple[str, ...], np.n
             x, y, z, w = (float(v) for v in parts[1:])
         except ValueError:
             raise FormatError(path, ln, f"calibration of {parts[0]}: not a number in {line.strip()!r}") from None
-        n = np.sqrt(w * w + x * x + y * y + z * z)
+        with np.errstate(over="ignore", invalid="ignore"):
+            n = np.sqrt(w * w + x * x + y * y + z * z)
         if not np.isfinite(n) or abs(n - 1.0) > 1e-3:
             raise FormatError(path, ln, f"calibration of {parts[0]}: norm {n:.4f}, not a unit quaternion")
         names.append(parts[0])
@@ -478,22 +533,6 @@ def read_imu_calibration(path: str | os.PathLike) -> tuple[tuple[str, ...], np.n
 # ---------------------------------------------------------------------------
 # Discovery
 # ---------------------------------------------------------------------------
-_SEQ = r"[a-z]+\d+"
-_FILE_PATTERNS: list[tuple[str, re.Pattern]] = [
-    ("gt_pos", re.compile(r"^gt_skel_gbl_pos\.txt$")),
-    ("gt_ori", re.compile(r"^gt_skel_gbl_ori\.txt$")),
-    ("calib", re.compile(rf"^(?:s(?P<subj>\d+)_)?(?:(?P<seq>{_SEQ})_)?calib_imu_(?P<which>ref|bone)\.txt$")),
-    ("sensors", re.compile(rf"^(?:s(?P<subj>\d+)_)?(?P<seq>{_SEQ})_xsens(?P<rest>.*)\.sensors$")),
-    ("sensors_other", re.compile(r"^.*\.sensors$")),
-    ("matte", re.compile(rf"^tc_s(?P<subj>\d+)_(?P<seq>{_SEQ})_cam(?P<cam>\d+)_matte\.(?:mkv|avi|mp4)$")),
-    ("video", re.compile(rf"^tc_s(?P<subj>\d+)_(?P<seq>{_SEQ})_cam(?P<cam>\d+)\.(?:mp4|mkv|avi)$")),
-    ("bvh", re.compile(rf"^(?P<seq>{_SEQ})_.*\.bvh$")),
-    ("bvh_other", re.compile(r"^.*\.bvh$")),
-]
-_SUBJECT_DIR = re.compile(rf"^s(?:ubject)?_?(?P<subj>\d+)(?:_(?P<seq>{_SEQ}))?(?:[_\-].*)?$")
-_SEQ_DIR = re.compile(rf"^{_SEQ}$")
-
-
 @dataclass
 class SequenceRef:
     """Where one subject × sequence's files are.
@@ -524,30 +563,63 @@ class SequenceRef:
         return out
 
 
-def _classify(name: str):
-    for kind, pat in _FILE_PATTERNS:
-        m = pat.match(name)
+def _subject_and_seq(rel: tuple[str, ...], subj: str | None, seq: str | None):
+    """Complete a file's subject number and sequence from its enclosing folders ``rel`` (nearest first)."""
+    for part in reversed(rel):
+        p = part.lower()
+        m = layout.SUBJECT_DIR.match(p)
         if m:
-            g = m.groupdict()
-            if kind == "calib":
-                kind = "calib_" + g["which"]
-            elif kind == "sensors":
-                kind = "sensors_aux" if "aux" in (g.get("rest") or "") else "sensors_xsens"
-            return kind, g.get("subj"), g.get("seq"), g.get("cam")
-    return None
+            subj = subj or m["subj"]
+            seq = seq or m["seq"]
+        elif seq is None and layout.SEQ_DIR.match(p) and not p.startswith("cam"):
+            seq = p
+        if subj and seq:
+            break
+    return subj, seq
+
+
+def _add_file(refs: dict, rel: tuple[str, ...], path: Path) -> None:
+    """File ``path`` (in folders ``rel`` under the root) into its :class:`SequenceRef` of ``refs``."""
+    c = layout.classify(path.name.lower())
+    if c is None:
+        return
+    kind, subj, seq, cam = c
+    subj, seq = _subject_and_seq(rel, subj, seq)
+    if not (subj and seq):
+        return
+    ref = refs.setdefault((int(subj), seq), SequenceRef(f"S{int(subj)}", seq))
+    if kind == "matte":
+        ref.mattes.setdefault(f"cam{int(cam)}", path)
+    elif kind == "video":
+        ref.videos.setdefault(f"cam{int(cam)}", path)
+    else:
+        ref.files.setdefault(kind, path)
+
+
+def _finish(ref: SequenceRef, calib: Path | None) -> SequenceRef:
+    """One BVH kind, the dataset calibration, cameras in number order."""
+    if "bvh" in ref.files:
+        ref.files.pop("bvh_other", None)
+    elif "bvh_other" in ref.files:
+        ref.files["bvh"] = ref.files.pop("bvh_other")
+    ref.calibration = calib
+    ref.mattes = dict(sorted(ref.mattes.items(), key=lambda kv: int(kv[0][3:])))
+    ref.videos = dict(sorted(ref.videos.items(), key=lambda kv: int(kv[0][3:])))
+    return ref
 
 
 def discover(root: str | os.PathLike) -> list[SequenceRef]:
     """Find every subject × sequence under ``root``, sorted by subject number then sequence.
 
-    Names are matched case-insensitively. Handles the per-subject/sequence layout
-    (``S1/acting1/gt_skel_gbl_pos.txt``, TotalCapture-Toolbox), flat per-subject folders
-    (``S1/acting1_Xsens_AuxFields.sensors``, ``S1/s1_acting1_calib_imu_ref.txt``) and the
-    archives' modality-split folders (``vicon/s1/acting1/...``, ``gyroMag/s1/Acting1_...``,
-    ``imu/s1/s1_acting1_calib_...``, ``S1_vicon/``, ``s1_Gyro_Mag/``, ``s1_imu/``): a file's
-    subject and sequence come from its name when it carries them, else from the nearest
-    enclosing folder named like a subject (``s1``, ``S1_vicon``) or a sequence (``acting1``).
-    Hidden files and folders (the generator's temporary ones) are skipped.
+    Names are matched case-insensitively (:func:`totalcap.sim.formats.layout.classify`). Handles
+    the per-subject/sequence layout (``S1/acting1/gt_skel_gbl_pos.txt``, TotalCapture-Toolbox),
+    flat per-subject folders (``S1/acting1_Xsens_AuxFields.sensors``,
+    ``S1/s1_acting1_calib_imu_ref.txt``) and the archives' modality-split folders
+    (``vicon/s1/acting1/...``, ``gyroMag/s1/Acting1_...``, ``imu/s1/s1_acting1_calib_...``,
+    ``S1_vicon/``, ``s1_Gyro_Mag/``, ``s1_imu/``): a file's subject and sequence come from its
+    name when it carries them, else from the nearest enclosing folder named like a subject
+    (``s1``, ``S1_vicon``) or a sequence (``acting1``). Hidden files and folders (the
+    generator's temporary ones) are skipped.
     """
     root = Path(root)
     if not root.is_dir():
@@ -557,52 +629,15 @@ def discover(root: str | os.PathLike) -> list[SequenceRef]:
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
         rel = Path(dirpath).relative_to(root).parts
-        for fn in sorted(filenames):
-            if fn.startswith("."):
-                continue
-            low = fn.lower()
+        for fn in sorted(f for f in filenames if not f.startswith(".")):
             path = Path(dirpath) / fn
-            if low == "calibration.cal":
+            if fn.lower() == layout.CALIBRATION:
                 calibs.append((len(rel), str(path), path))
-                continue
-            c = _classify(low)
-            if c is None:
-                continue
-            kind, subj, seq, cam = c
-            for part in reversed(rel):
-                p = part.lower()
-                m = _SUBJECT_DIR.match(p)
-                if m:
-                    subj = subj or m["subj"]
-                    seq = seq or m["seq"]
-                elif seq is None and _SEQ_DIR.match(p) and not p.startswith("cam"):
-                    seq = p
-                if subj and seq:
-                    break
-            if not (subj and seq):
-                continue
-            key = (int(subj), seq)
-            ref = refs.setdefault(key, SequenceRef(f"S{int(subj)}", seq))
-            if kind == "matte":
-                ref.mattes.setdefault(f"cam{int(cam)}", path)
-            elif kind == "video":
-                ref.videos.setdefault(f"cam{int(cam)}", path)
             else:
-                ref.files.setdefault(kind, path)
+                _add_file(refs, rel, path)
     calib = min(calibs)[2] if calibs else None
-    out = []
-    for key in sorted(refs):
-        ref = refs[key]
-        if "bvh" in ref.files:
-            ref.files.pop("bvh_other", None)
-        elif "bvh_other" in ref.files:
-            ref.files["bvh"] = ref.files.pop("bvh_other")
-        ref.calibration = calib
-        ref.mattes = dict(sorted(ref.mattes.items(), key=lambda kv: int(kv[0][3:])))
-        ref.videos = dict(sorted(ref.videos.items(), key=lambda kv: int(kv[0][3:])))
-        if ref.files or ref.mattes or ref.videos:
-            out.append(ref)
-    return out
+    out = [_finish(refs[key], calib) for key in sorted(refs)]
+    return [r for r in out if r.files or r.mattes or r.videos]
 
 
 # ---------------------------------------------------------------------------
@@ -630,6 +665,8 @@ class Sequence:
         offsets: stream -> index in that stream's file of sequence frame 0
             (``'gt'``, ``'imu'``, ``'video'``).
         mattes: ``(T, C, H, W) uint8`` when loaded with ``load_mattes=True``.
+        streams: what was found in and done to the streams (a ``StreamReport`` of
+            :func:`totalcap.sim.preprocess.streams.load_clean_sequence`), else None.
     """
 
     subject: str
@@ -652,74 +689,90 @@ class Sequence:
 
 
 def read_manifest(root: str | os.PathLike) -> dict | None:
-    """``root/manifest.json`` as a dict, or None when there is none."""
-    p = Path(root) / "manifest.json"
+    """``root/manifest.json`` as a dict, or None when there is none.
+
+    The fields the readers use are checked: ``fps`` a number within
+    :data:`~totalcap.sim.formats.text.SAMPLE_RATE_HZ`, ``gt_ori_quat_order`` one of
+    :data:`QUAT_ORDERS`, ``shards`` an object (``imu_lost`` is checked by :func:`load_sequence`).
+    """
+    p = Path(root) / layout.MANIFEST
     if not p.is_file():
         return None
-    try:
-        return json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise FormatError(p, e.lineno, f"manifest: invalid JSON: {e.msg}") from None
+    man = tx.read_json(p, "manifest")
+    if not isinstance(man, dict):
+        raise FormatError(p, None, f"manifest: expected a JSON object, got {type(man).__name__}")
+    tx.json_number(man, "fps", p, "manifest field 'fps'", *tx.SAMPLE_RATE_HZ)
+    if MANIFEST_QUAT_KEY in man and str(man[MANIFEST_QUAT_KEY]).lower() not in QUAT_ORDERS:
+        raise FormatError(p, None, f"manifest field {MANIFEST_QUAT_KEY!r}: expected one of {QUAT_ORDERS}, "
+                                   f"got {man[MANIFEST_QUAT_KEY]!r}")
+    if not isinstance(man.get("shards", {}), dict):
+        raise FormatError(p, None, "manifest field 'shards': expected a JSON object")
+    return man
 
 
-def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order: str | None = None,
-                  align: str = "start", lag_frames: int = 0, load_mattes: bool = False, clean: bool = False,
-                  max_lag: int = 10) -> Sequence:
-    """Load one subject × sequence of a TotalCapture-layout dataset (real or simulated).
+def read_shard_record(path: str | os.PathLike) -> dict:
+    """A generator's ``shard.json`` as a dict (FormatError when it is not a JSON object)."""
+    rec = tx.read_json(path, "shard record")
+    if not isinstance(rec, dict):
+        raise FormatError(path, None, f"shard record: expected a JSON object, got {type(rec).__name__}")
+    return rec
 
-    Args:
-        root: dataset root (any layout :func:`discover` knows).
-        subject, seq: e.g. ``'S1'`` / ``'s1'`` and ``'acting1'`` / ``'Acting1'``.
-        quat_order: order of ``gt_skel_gbl_ori.txt``; None = the manifest's, else ``'xyzw'``.
-        align: ``'start'`` (frame 0 of every stream is the same instant) or ``'end'`` (the
-            last frames are): the streams (ground truth, IMU, matte videos) differ slightly
-            in length in the real data and loaders disagree; the result is cut to the
-            frames all present streams share.
-        lag_frames: the IMU stream lags the ground truth by this many frames (IMU frame
-            ``j + lag`` is ground-truth frame ``j`` under ``'start'``); negative = leads.
-        load_mattes: also decode all matte videos into :attr:`Sequence.mattes`.
-        clean: repair and flag the IMU stream's start-up glitches and outliers
-            (:func:`totalcap.sim.preprocess.streams.clean_imu`); ``align='auto'`` measures the IMU lag
-            against the ground truth (± ``max_lag`` frames). What was found is in
-            :attr:`Sequence.streams` (a :class:`totalcap.sim.preprocess.streams.StreamReport`).
 
-    Missing files leave their fields None; a malformed file raises :class:`FormatError`.
+def _mark_lost(imu: ImuData, manifest: dict, key: str, root: Path) -> None:
+    """Flag the manifest's ``shards[key].imu_lost`` samples ``[frame, sensor name or index]`` invalid."""
+    shard = (manifest.get("shards") or {}).get(key, {})
+    lost = shard.get("imu_lost", []) if isinstance(shard, dict) else None
+    where, field_ = root / layout.MANIFEST, f"manifest field 'shards.{key}.imu_lost'"
+    if not isinstance(lost, list):
+        raise FormatError(where, None, f"{field_}: expected a list of [frame, sensor]")
+    for e in lost:
+        if not (isinstance(e, list) and len(e) == 2 and isinstance(e[0], int) and not isinstance(e[0], bool)):
+            raise FormatError(where, None, f"{field_}: expected [frame, sensor] with an integer frame, got {e!r}")
+        t, s = e
+        if isinstance(s, str) and s in imu.names:
+            s = imu.names.index(s)
+        elif isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < len(imu.names):
+            raise FormatError(where, None, f"{field_}: unknown sensor {s!r} (expected one of {list(imu.names)} "
+                                           f"or an index 0..{len(imu.names) - 1})")
+        if 0 <= t < imu.num_frames:
+            imu.valid[t, s] = False
+
+
+@dataclass
+class SequenceFiles:
+    """One subject × sequence as its files hold it, every stream whole (before alignment).
+
+    Attributes: as :class:`Sequence` (``gt_pos (Tg, 21, 3)``, ``gt_ori (Tg, 21, 4)``, ``imu``
+    whole), plus ``ref`` (where the files are) and ``lengths`` (stream -> frames in its file:
+    ``'gt'``, ``'gt_ori'``, ``'imu'``, ``'video'``).
     """
-    root = Path(root)
-    subj = str(subject).upper()
-    if not subj.startswith("S"):
-        subj = f"S{subj}"
-    refs = [r for r in discover(root) if r.subject == subj and r.seq == str(seq).lower()]
-    if not refs:
-        raise FormatError(root, None, f"no sequence {subject}/{seq} under this root")
-    ref = refs[0]
-    manifest = read_manifest(root)
-    if quat_order is None:
-        quat_order = (manifest or {}).get(MANIFEST_QUAT_KEY, DEFAULT_QUAT_ORDER)
-    fps = float((manifest or {}).get("fps", 60.0))
-    f = ref.files
-    gt_pos = read_gt_pos(f["gt_pos"]) if "gt_pos" in f else None
-    gt_ori = read_gt_ori(f["gt_ori"], quat_order) if "gt_ori" in f else None
-    sensors = f.get("sensors_aux") or f.get("sensors_xsens") or f.get("sensors_other")
-    imu = read_sensors(sensors) if sensors else None
-    if imu is not None and manifest:
-        lost = (manifest.get("shards") or {}).get(f"{ref.subject}/{ref.seq}", {}).get("imu_lost", [])
-        for t, s in lost:  # [frame, sensor name or index]
-            s = imu.names.index(s) if isinstance(s, str) else int(s)
-            if 0 <= t < imu.num_frames:
-                imu.valid[t, s] = False
 
+    ref: SequenceRef
+    fps: float
+    gt_pos: np.ndarray | None
+    gt_ori: np.ndarray | None
+    imu: ImuData | None
+    calib_ref: np.ndarray | None
+    calib_bone: np.ndarray | None
+    cameras: list[Camera] | None
+    manifest: dict | None
+    lengths: dict[str, int]
+
+
+def _read_imu_calibrations(ref: SequenceRef, imu: ImuData | None):
+    """``(calib_ref, calib_bone)`` in the internal frame, each None when its file is absent."""
     def calib(kind):
-        if kind not in f:
+        if kind not in ref.files:
             return None
-        names, q = read_imu_calibration(f[kind])
+        names, q = read_imu_calibration(ref.files[kind])
         if imu is not None and tuple(names) != imu.names:
-            raise FormatError(f[kind], None, f"sensors: calibration lists {names}, the IMU stream {imu.names}")
-        return cv.quat_mul(_Q_Y2Z, q)
+            raise FormatError(ref.files[kind], None, f"sensors: calibration lists {names}, the IMU stream {imu.names}")
+        return imu_calibration_to_internal(q)
 
-    calib_ref, calib_bone = calib("calib_ref"), calib("calib_bone")
-    cams = read_calibration(ref.calibration) if ref.calibration else None
+    return calib("calib_ref"), calib("calib_bone")
 
+
+def _stream_lengths(gt_pos, gt_ori, imu, ref: SequenceRef) -> dict[str, int]:
     lengths: dict[str, int] = {}
     if gt_pos is not None:
         lengths["gt"] = len(gt_pos)
@@ -733,18 +786,52 @@ def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order
             with MatteReader(p) as r:
                 n.append(r.num_frames)
         lengths["video"] = min(n)
-    offsets: dict[str, int] = {}
-    T = 0
-    streams = None
-    if lengths:
-        from totalcap.sim.preprocess.streams import CleanParams, prepare_streams
+    return lengths
 
-        al, imu_clean, streams = prepare_streams(lengths, imu=imu, gt_ori=gt_ori, gt_pos=gt_pos, rule=align,
-                                                 lag=int(lag_frames), clean=clean, max_lag=max_lag, fps=fps,
-                                                 params=CleanParams(identity_invalid=manifest is None))
-        if imu is not None:
-            imu = imu_clean
-        T, offsets = al.num_frames, dict(al.offsets)
+
+def _find_ref(root: Path, subject: str, seq: str) -> SequenceRef:
+    subj = str(subject).upper()
+    if not subj.startswith("S"):
+        subj = f"S{subj}"
+    refs = [r for r in discover(root) if r.subject == subj and r.seq == str(seq).lower()]
+    if not refs:
+        raise FormatError(root, None, f"no sequence {subject}/{seq} under this root")
+    return refs[0]
+
+
+def read_sequence_files(root: str | os.PathLike, subject: str, seq: str, *,
+                        quat_order: str | None = None) -> SequenceFiles:
+    """Read every file of one subject × sequence (streams whole; see :func:`load_sequence`)."""
+    root = Path(root)
+    ref = _find_ref(root, subject, seq)
+    manifest = read_manifest(root)
+    if quat_order is None:
+        quat_order = (manifest or {}).get(MANIFEST_QUAT_KEY, DEFAULT_QUAT_ORDER)
+    fps = float((manifest or {}).get("fps", 60.0))
+    f = ref.files
+    gt_pos = read_gt_pos(f["gt_pos"]) if "gt_pos" in f else None
+    gt_ori = read_gt_ori(f["gt_ori"], quat_order) if "gt_ori" in f else None
+    sensors = f.get("sensors_aux") or f.get("sensors_xsens") or f.get("sensors_other")
+    imu = read_sensors(sensors) if sensors else None
+    if imu is not None and manifest:
+        _mark_lost(imu, manifest, f"{ref.subject}/{ref.seq}", root)
+    calib_ref, calib_bone = _read_imu_calibrations(ref, imu)
+    cams = read_calibration(ref.calibration) if ref.calibration else None
+    return SequenceFiles(ref, fps, gt_pos, gt_ori, imu, calib_ref, calib_bone, cams, manifest,
+                         _stream_lengths(gt_pos, gt_ori, imu, ref))
+
+
+def aligned_sequence(files: SequenceFiles, alignment: Alignment | None, *, imu: ImuData | None = None,
+                     streams=None, load_mattes: bool = False) -> Sequence:
+    """``files`` cut to ``alignment``'s common frames (None: no stream, 0 frames) -> :class:`Sequence`.
+
+    ``imu`` replaces ``files.imu`` (a cleaned stream, still whole); ``streams`` goes to
+    :attr:`Sequence.streams` (a report of what was done to the streams).
+    """
+    ref = files.ref
+    imu = files.imu if imu is None else imu
+    T, offsets = (alignment.num_frames, dict(alignment.offsets)) if alignment is not None else (0, {})
+    gt_pos, gt_ori = files.gt_pos, files.gt_ori
     if gt_pos is not None:
         gt_pos = gt_pos[offsets["gt"]:offsets["gt"] + T]
     if gt_ori is not None:
@@ -753,11 +840,41 @@ def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order
         offsets.setdefault("gt", o)
     if imu is not None:
         imu = imu.slice(offsets["imu"], offsets["imu"] + T)
-    s = Sequence(ref.subject, ref.seq, fps, T, gt_pos, gt_ori, imu, calib_ref, calib_bone, cams,
-                 dict(ref.mattes), dict(ref.videos), f.get("bvh"), manifest, offsets, streams=streams)
+    s = Sequence(ref.subject, ref.seq, files.fps, T, gt_pos, gt_ori, imu, files.calib_ref, files.calib_bone,
+                 files.cameras, dict(ref.mattes), dict(ref.videos), ref.files.get("bvh"), files.manifest, offsets,
+                 streams=streams)
     if load_mattes and ref.mattes:
         s.mattes = np.stack(list(iter_mattes(s))) if T else None
     return s
+
+
+def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order: str | None = None,
+                  align: str = "start", lag_frames: int = 0, load_mattes: bool = False) -> Sequence:
+    """Load one subject × sequence of a TotalCapture-layout dataset (real or simulated).
+
+    Args:
+        root: dataset root (any layout :func:`discover` knows).
+        subject, seq: e.g. ``'S1'`` / ``'s1'`` and ``'acting1'`` / ``'Acting1'``.
+        quat_order: order of ``gt_skel_gbl_ori.txt``; None = the manifest's, else ``'xyzw'``.
+        align: ``'start'`` (frame 0 of every stream is the same instant) or ``'end'`` (the
+            last frames are): the streams (ground truth, IMU, matte videos) differ slightly
+            in length in the real data and loaders disagree; the result is cut to the
+            frames all present streams share (:func:`~totalcap.sim.formats.alignment.align_streams`).
+        lag_frames: the IMU stream lags the ground truth by this many frames (IMU frame
+            ``j + lag`` is ground-truth frame ``j`` under ``'start'``); negative = leads.
+        load_mattes: also decode all matte videos into :attr:`Sequence.mattes`.
+
+    The streams come as the files hold them: cleaning the IMU stream and measuring its lag
+    (``align='auto'``) is :func:`totalcap.sim.preprocess.streams.load_clean_sequence`.
+    Missing files leave their fields None; a malformed file raises :class:`FormatError`.
+    """
+    if align not in ("start", "end"):
+        raise ValueError(f"align must be 'start' or 'end', got {align!r} (for 'auto', "
+                         "totalcap.sim.preprocess.streams.load_clean_sequence measures the lag)")
+    files = read_sequence_files(root, subject, seq, quat_order=quat_order)
+    al = align_streams(files.lengths, align, {"imu": int(lag_frames)} if "imu" in files.lengths else {}) \
+        if files.lengths else None
+    return aligned_sequence(files, al, load_mattes=load_mattes)
 
 
 def iter_mattes(seq: Sequence, cams: list[str] | None = None, start: int = 0, stop: int | None = None):

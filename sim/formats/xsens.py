@@ -1,4 +1,6 @@
-"""Reader for Xsens MT Manager text exports (``.txt``), and rest statistics of a recording.
+"""Xsens MT Manager text exports (``.txt``): the reader, the import of one export per sensor into
+one TotalCapture IMU stream (:func:`read_sensor_map`, :func:`resolve_files`,
+:func:`import_recordings`), and rest statistics of a recording.
 
 File layout (see ``shared/data/imu/``): ``//`` header lines (``Update Rate: 100.0Hz`` or
 ``Sample rate: 50.0Hz``, ``Filter Profile: ...`` / ``Scenario: ...``, firmware, ...), then a
@@ -24,6 +26,7 @@ the world frame needs the studio's heading, a calibration matter).
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -32,9 +35,14 @@ from pathlib import Path
 import numpy as np
 
 from totalcap.sim.core import conventions as cv
-from totalcap.sim.core.errors import FormatError
+from totalcap.sim.core.errors import FormatError, UserError
+from totalcap.sim.core.interpolation import slerp_at
+from totalcap.sim.core.topology import SENSOR_BONE, TC_SENSORS
+from totalcap.sim.formats import text as tx
 
-_RATE = re.compile(r"(?:update|sample|output)\s*rate\s*:\s*([0-9.]+)\s*hz", re.I)
+_RATE = re.compile(r"(?:update|sample|output)\s*rate\s*:\s*(\S+?)\s*hz", re.I)
+_MAX_VALUE = 1e6  # largest accepted |value| of a data column (m/s², rad/s, a.u.)
+_MAX_TICKS = 2.0 ** 32  # counters and SampleTimeFine (100 µs ticks) wrap below this
 _QUAT_NAMES = (("Quat_w", "Quat_x", "Quat_y", "Quat_z"), ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3"))
 _MAT_NAMES = tuple(f"Mat[{r}][{c}]" for r in (1, 2, 3) for c in (1, 2, 3))
 
@@ -73,29 +81,12 @@ def _unwrap(x: np.ndarray, period: float) -> np.ndarray:
     return x - x[0] + np.concatenate([[0.0], np.cumsum(np.where(d < -period / 2, period, 0.0))])
 
 
-def read_xsens_export(path: str | os.PathLike, fps: float | None = None) -> XsensRecording:
-    """Read an Xsens MT Manager text export.
-
-    Args:
-        path: the ``.txt`` export.
-        fps: sample rate to use when neither the header nor a ``SampleTimeFine`` column gives it.
-
-    Returns:
-        :class:`XsensRecording` (see there for units and frames).
-
-    Raises:
-        FormatError: naming the file, the 1-based line and the column, for a missing header
-            row, duplicate or absent data columns, a non-number, a non-unit quaternion, a
-            non-orthonormal matrix, or an unknown sample rate.
-    """
-    path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8-sig", errors="strict").splitlines()
-    except UnicodeDecodeError as e:
-        raise FormatError(path, None, f"not a UTF-8 text export ({e})") from None
+def _parse_lines(path: Path, lines: list[str]):
+    """Split an export into ``(header {key: value}, rate or None, column names, header row line,
+    data rows [(line, fields)])``."""
     header: dict[str, str] = {}
     rate = None
-    names = None
+    names = header_line = None
     rows: list[tuple[int, list[str]]] = []
     for lineno, line in enumerate(lines, 1):
         if not line.strip():
@@ -107,7 +98,8 @@ def read_xsens_export(path: str | os.PathLike, fps: float | None = None) -> Xsen
                 header[k.strip()] = v.strip()
             m = _RATE.search(text)
             if m:
-                rate = float(m.group(1))
+                rate = tx.to_float(m.group(1), path, lineno, "header: sample rate (Hz)")
+                tx.check_range(rate, path, lineno, "header: sample rate", *tx.SAMPLE_RATE_HZ, "Hz")
             continue
         fields = line.split("\t")
         if names is None:
@@ -125,76 +117,87 @@ def read_xsens_export(path: str | os.PathLike, fps: float | None = None) -> Xsen
         rows.append((lineno, fields))
     if names is None:
         raise FormatError(path, None, "no header row (a tab-separated line of column names after the // lines)")
-    col = {n: i for i, n in enumerate(names) if n}
+    return header, rate, names, header_line, rows
 
-    def column(name: str, kind=float) -> np.ndarray | None:
-        i = col[name]
-        out = np.full(len(rows), np.nan)
-        for r, (lineno, f) in enumerate(rows):
+
+class _Columns:
+    """The data rows of an export, read by column name (empty fields NaN)."""
+
+    def __init__(self, path: Path, names: list[str], header_line: int, rows):
+        self.path, self.header_line, self.rows = path, header_line, rows
+        self.col = {n: i for i, n in enumerate(names) if n}
+
+    def column(self, name: str) -> np.ndarray | None:
+        """Column ``name`` as floats (NaN where empty), None when it is all empty."""
+        i = self.col[name]
+        out = np.full(len(self.rows), np.nan)
+        for r, (lineno, f) in enumerate(self.rows):
             tok = f[i].strip() if i < len(f) else ""
             if tok:
-                try:
-                    out[r] = float(tok)
-                except ValueError:
-                    raise FormatError(path, lineno, f"column {name!r}: not a number: {tok!r}") from None
+                out[r] = tx.to_float(tok, self.path, lineno, f"column {name!r}", allow_nan=True)
+                lim = _MAX_TICKS if name in ("SampleTimeFine", "PacketCounter", "Counter") else _MAX_VALUE
+                if abs(out[r]) > lim:
+                    raise FormatError(self.path, lineno, f"column {name!r}: {tok} is out of range [-{lim:g}, {lim:g}]")
         return None if np.all(np.isnan(out)) else out
 
-    def group(cols) -> np.ndarray | None:
-        if not all(c in col for c in cols):
-            part = [c for c in cols if c in col]
+    def group(self, cols) -> np.ndarray | None:
+        """Columns ``cols`` stacked ``(N, len(cols))``; None when absent or all empty."""
+        if not all(c in self.col for c in cols):
+            part = [c for c in cols if c in self.col]
             if part:
-                missing = [c for c in cols if c not in col]
-                raise FormatError(path, header_line, f"header row: {part} present but {missing} missing")
+                missing = [c for c in cols if c not in self.col]
+                raise FormatError(self.path, self.header_line, f"header row: {part} present but {missing} missing")
             return None
-        data = [column(c) for c in cols]
+        data = [self.column(c) for c in cols]
         if all(d is None for d in data):
             return None
-        return np.stack([np.full(len(rows), np.nan) if d is None else d for d in data], axis=-1)
+        return np.stack([np.full(len(self.rows), np.nan) if d is None else d for d in data], axis=-1)
 
-    acc = group(("Acc_X", "Acc_Y", "Acc_Z"))
-    gyro = group(("Gyr_X", "Gyr_Y", "Gyr_Z"))
-    mag = group(("Mag_X", "Mag_Y", "Mag_Z"))
-    quat = None
+
+def _orientation(c: _Columns) -> np.ndarray | None:
+    """``(N, 4)`` w x y z from the ``Quat_*`` columns, else the ``Mat[r][c]`` ones, else None."""
     for qn in _QUAT_NAMES:
-        quat = group(qn)
+        quat = c.group(qn)
         if quat is not None:
             n = np.linalg.norm(quat, axis=-1)
             bad = np.nonzero(np.abs(n - 1.0) > 1e-2)[0]
             if len(bad):
                 r = bad[0]
-                raise FormatError(path, rows[r][0], f"columns {list(qn)}: quaternion norm {n[r]:.4f}, expected 1")
-            quat = quat / n[:, None]
-            break
-    if quat is None:
-        M = group(_MAT_NAMES)
-        if M is not None:
-            M = M.reshape(-1, 3, 3)
-            ok = ~np.isnan(M).any(axis=(1, 2))
-            err = np.full(len(M), 0.0)
-            err[ok] = np.abs(np.einsum("nij,nkj->nik", M[ok], M[ok]) - np.eye(3)).max(axis=(1, 2))
-            det = np.ones(len(M))
-            det[ok] = np.linalg.det(M[ok])
-            bad = np.nonzero((err > 1e-2) | (det < 0))[0]
-            if len(bad):
-                r = bad[0]
-                raise FormatError(path, rows[r][0], f"columns Mat[r][c]: not a rotation matrix "
-                                                    f"(|M Mᵀ - I| = {err[r]:.3g}, det = {det[r]:.3g})")
-            quat = np.full((len(M), 4), np.nan)
-            quat[ok] = cv.mat_to_quat(M[ok])
-    if acc is None and gyro is None and mag is None and quat is None:
-        raise FormatError(path, header_line, "header row: no Acc_*, Gyr_*, Mag_*, Quat_* or Mat[r][c] columns")
+                raise FormatError(c.path, c.rows[r][0], f"columns {list(qn)}: quaternion norm {n[r]:.4f}, expected 1")
+            return quat / n[:, None]
+    M = c.group(_MAT_NAMES)
+    if M is None:
+        return None
+    M = M.reshape(-1, 3, 3)
+    ok = ~np.isnan(M).any(axis=(1, 2))
+    err = np.full(len(M), 0.0)
+    err[ok] = np.abs(np.einsum("nij,nkj->nik", M[ok], M[ok]) - np.eye(3)).max(axis=(1, 2))
+    det = np.ones(len(M))
+    det[ok] = np.linalg.det(M[ok])
+    bad = np.nonzero((err > 1e-2) | (det < 0))[0]
+    if len(bad):
+        r = bad[0]
+        raise FormatError(c.path, c.rows[r][0], f"columns Mat[r][c]: not a rotation matrix "
+                                                f"(|M Mᵀ - I| = {err[r]:.3g}, det = {det[r]:.3g})")
+    quat = np.full((len(M), 4), np.nan)
+    quat[ok] = cv.mat_to_quat(M[ok])
+    return quat
 
+
+def _timing(c: _Columns, rate: float | None, fps: float | None):
+    """``(rate Hz, time (N,) s, counter (N,) int or None)`` from the header rate, the counter and
+    ``SampleTimeFine`` (see :class:`XsensRecording`)."""
     counter = None
     for cn in ("PacketCounter", "Counter"):
-        if cn in col:
-            c = column(cn)
-            if c is not None:
-                if np.isnan(c).any():
-                    r = int(np.nonzero(np.isnan(c))[0][0])
-                    raise FormatError(path, rows[r][0], f"column {cn!r}: empty")
-                counter = (_unwrap(c, 65536.0) + c[0]).astype(np.int64)
+        if cn in c.col:
+            k = c.column(cn)
+            if k is not None:
+                if np.isnan(k).any():
+                    r = int(np.nonzero(np.isnan(k))[0][0])
+                    raise FormatError(c.path, c.rows[r][0], f"column {cn!r}: empty")
+                counter = (_unwrap(k, 65536.0) + k[0]).astype(np.int64)
             break
-    fine = column("SampleTimeFine") if "SampleTimeFine" in col else None
+    fine = c.column("SampleTimeFine") if "SampleTimeFine" in c.col else None
     t_fine = None
     if fine is not None and not np.isnan(fine).any():
         t_fine = _unwrap(fine, 2.0 ** 32) * 1e-4
@@ -202,20 +205,207 @@ def read_xsens_export(path: str | os.PathLike, fps: float | None = None) -> Xsen
         steps = np.diff(t_fine)
         if counter is not None:
             steps = steps / np.maximum(np.diff(counter), 1)
-        rate = 1.0 / float(np.median(steps))
+        with np.errstate(divide="ignore"):
+            rate = 1.0 / float(np.median(steps))
+        if not tx.SAMPLE_RATE_HZ[0] <= rate <= tx.SAMPLE_RATE_HZ[1]:
+            raise FormatError(c.path, c.header_line, f"column 'SampleTimeFine': gives a sample rate of {rate:g} Hz, "
+                                                     f"outside [{tx.SAMPLE_RATE_HZ[0]:g}, {tx.SAMPLE_RATE_HZ[1]:g}]")
     if rate is None:
         rate = fps
     if rate is None or not rate > 0:
-        raise FormatError(path, None, "sample rate: not in the header ('// Update Rate: ...Hz') and no "
-                                      "SampleTimeFine column; pass fps=")
+        raise FormatError(c.path, None, "sample rate: not in the header ('// Update Rate: ...Hz') and no "
+                                        "SampleTimeFine column; pass fps=")
     if t_fine is not None:
         time = t_fine
     elif counter is not None:
         time = (counter - counter[0]) / rate
     else:
-        time = np.arange(len(rows)) / rate
-    return XsensRecording(path=path, fps=float(rate), time=np.asarray(time, float), quat=quat, acc=acc,
+        time = np.arange(len(c.rows)) / rate
+    return float(rate), np.asarray(time, float), counter
+
+
+def read_xsens_export(path: str | os.PathLike, fps: float | None = None) -> XsensRecording:
+    """Read an Xsens MT Manager text export (UTF-8, through :mod:`totalcap.sim.formats.text`).
+
+    Args:
+        path: the ``.txt`` export.
+        fps: sample rate to use when neither the header nor a ``SampleTimeFine`` column gives it.
+
+    Returns:
+        :class:`XsensRecording` (see there for units and frames).
+
+    Raises:
+        FormatError: naming the file, the 1-based line and the column, for a missing header
+            row, duplicate or absent data columns, a non-number or a value beyond ±1e6, a
+            non-unit quaternion, a non-orthonormal matrix, or an unknown or implausible sample
+            rate (accepted: 0.1 Hz to 10 kHz).
+    """
+    path = Path(path)
+    header, rate, names, header_line, rows = _parse_lines(path, tx.read_lines(path))
+    c = _Columns(path, names, header_line, rows)
+    acc = c.group(("Acc_X", "Acc_Y", "Acc_Z"))
+    gyro = c.group(("Gyr_X", "Gyr_Y", "Gyr_Z"))
+    mag = c.group(("Mag_X", "Mag_Y", "Mag_Z"))
+    quat = _orientation(c)
+    if acc is None and gyro is None and mag is None and quat is None:
+        raise FormatError(path, header_line, "header row: no Acc_*, Gyr_*, Mag_*, Quat_* or Mat[r][c] columns")
+    rate, time, counter = _timing(c, rate, fps)
+    return XsensRecording(path=path, fps=rate, time=time, quat=quat, acc=acc,
                           gyro=gyro, mag=mag, counter=counter, header=header)
+
+
+# ---------------------------------------------------------------------------
+# Import: one export per sensor + a sensor map -> one TotalCapture IMU stream
+# ---------------------------------------------------------------------------
+_SPLIT = re.compile(r"\s*[:=,\t ]\s*")
+
+
+def _sensor_key(key: str) -> str | None:
+    k = key.strip().lower().replace("-", "_")
+    for s in TC_SENSORS:
+        if s.lower() == k or SENSOR_BONE[s].lower() == k:
+            return s
+    return None
+
+
+def read_sensor_map(path: str | Path) -> list[tuple[str, str, int | None]]:
+    """Parse a map file into ``[(sensor, value, line)]`` (line None for JSON)."""
+    path = Path(path)
+    text = tx.read_text(path)
+    entries: list[tuple[str, str, int | None]] = []
+    if text.lstrip().startswith("{"):
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise FormatError(path, e.lineno, f"sensor map: invalid JSON: {e.msg}") from None
+        raw = [(k, v, None) for k, v in obj.items()]
+    else:
+        raw = []
+        for ln, line in enumerate(text.splitlines(), 1):
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            parts = _SPLIT.split(line, maxsplit=1)
+            if len(parts) != 2 or not parts[1].strip():
+                raise FormatError(path, ln, f"sensor map: expected 'SENSOR FILE', got {line!r}")
+            raw.append((parts[0], parts[1].strip(), ln))
+    seen: dict[str, int | None] = {}
+    for k, v, ln in raw:
+        s = _sensor_key(str(k))
+        if s is None:
+            raise FormatError(path, ln, f"sensor map: unknown sensor or bone {k!r}; expected one of "
+                                        f"{', '.join(TC_SENSORS)} (or their bones {', '.join(SENSOR_BONE.values())})")
+        if not isinstance(v, str) or not v:
+            raise FormatError(path, ln, f"sensor map: {k}: the file must be a non-empty string")
+        if s in seen:
+            raise FormatError(path, ln, f"sensor map: {s} listed twice")
+        seen[s] = ln
+        entries.append((s, v, ln))
+    if not entries:
+        raise FormatError(path, None, "sensor map: no entries")
+    return entries
+
+
+def resolve_files(map_path: Path, entries, files: list[Path]) -> dict[str, Path]:
+    """sensor -> export path: a command-line file by name or unique name part, else a path beside the map."""
+    out = {}
+    for s, v, ln in entries:
+        exact = [f for f in files if f.name.lower() == Path(v).name.lower()]
+        part = [f for f in files if v.lower() in f.name.lower()]
+        if len(exact) == 1:
+            out[s] = exact[0]
+        elif len(exact) > 1 or len(part) > 1:
+            raise FormatError(map_path, ln, f"sensor map: {s}: {v!r} matches several files: "
+                                            f"{sorted(f.name for f in (exact or part))}")
+        elif len(part) == 1:
+            out[s] = part[0]
+        elif (map_path.parent / v).is_file():
+            out[s] = map_path.parent / v
+        else:
+            raise FormatError(map_path, ln, f"sensor map: {s}: no file {v!r} among the given files or beside the map")
+    dup = {p for p in out.values() if list(out.values()).count(p) > 1}
+    if dup:
+        raise UserError(f"sensor map: the same file is mapped to several sensors: {sorted(str(p) for p in dup)}")
+    return out
+
+
+def _brackets(t: np.ndarray, t_out: np.ndarray, max_gap: float):
+    """Indices ``i0, i1`` of the input samples around each output time, weight, and a mask of
+    output times outside the input span or inside a gap longer than ``max_gap``."""
+    i1 = np.clip(np.searchsorted(t, t_out, side="right"), 1, len(t) - 1)
+    i0 = i1 - 1
+    w = np.clip((t_out - t[i0]) / np.maximum(t[i1] - t[i0], 1e-12), 0.0, 1.0)
+    eps = 1e-9
+    bad = (t[i1] - t[i0] > max_gap) | (t_out < t[0] - eps) | (t_out > t[-1] + eps)
+    return i0, i1, w, bad
+
+
+def resample_quat(t: np.ndarray, q: np.ndarray, t_out: np.ndarray, max_gap: float) -> np.ndarray:
+    """Slerp ``q (N, 4)`` w x y z sampled at ``t (N,)`` s to ``t_out (M,)``; NaN samples skipped, NaN
+    where the input has a gap > ``max_gap`` s or does not cover ``t_out``."""
+    ok = np.isfinite(q).all(-1)
+    out = np.full((len(t_out), 4), np.nan)
+    if ok.sum() < 2:
+        return out
+    tq, qq = t[ok], cv.quat_fix_sign(q[ok])
+    *_, bad = _brackets(tq, t_out, max_gap)
+    out[:] = slerp_at(tq, qq, t_out)
+    out[bad] = np.nan
+    return out
+
+
+def resample_linear(t: np.ndarray, x: np.ndarray | None, t_out: np.ndarray, max_gap: float) -> np.ndarray:
+    """Linear interpolation of ``x (N, 3)`` (or None: all NaN) to ``t_out``, per channel, as :func:`resample_quat`."""
+    out = np.full((len(t_out), 3), np.nan)
+    if x is None:
+        return out
+    for c in range(x.shape[1]):
+        ok = np.isfinite(x[:, c])
+        if ok.sum() < 2:
+            continue
+        tc, xc = t[ok], x[ok, c]
+        i0, i1, w, bad = _brackets(tc, t_out, max_gap)
+        out[:, c] = np.where(bad, np.nan, (1 - w) * xc[i0] + w * xc[i1])
+    return out
+
+
+def import_recordings(recs: dict, fps: float = 60.0, max_gap: float = 0.1) -> tuple[dict, dict]:
+    """Align and resample ``{sensor: XsensRecording}`` to ``fps``.
+
+    Returns:
+        ``(arrays, info)``: ``arrays`` has ``quat (T, 13, 4)`` w x y z, ``acc``, ``gyro``, ``mag``
+        ``(T, 13, 3)`` in :data:`totalcap.sim.core.topology.TC_SENSORS` order (NaN where absent or lost);
+        ``info`` the alignment used, the span, and per sensor its file, rate and channels.
+    """
+    if not recs:
+        raise UserError("no sensor to import")
+    use_counter = all(r.counter is not None for r in recs.values())
+    c0 = min(int(r.counter[0]) for r in recs.values()) if use_counter else 0
+    t_abs = {s: r.time + ((int(r.counter[0]) - c0) / r.fps if use_counter else 0.0) for s, r in recs.items()}
+    start = max(t[0] for t in t_abs.values())
+    end = min(t[-1] for t in t_abs.values())
+    if end <= start:
+        raise UserError("the exports share no common time span"
+                        + (" (aligned on their packet counters)" if use_counter else ""))
+    T = int(np.floor((end - start) * fps + 1e-6)) + 1
+    t_out = start + np.arange(T) / fps
+    S = len(TC_SENSORS)
+    arr = {"quat": np.full((T, S, 4), np.nan)}
+    for k in ("acc", "gyro", "mag"):
+        arr[k] = np.full((T, S, 3), np.nan)
+    info = {"fps": fps, "frames": T, "alignment": "packet counter" if use_counter else "first samples",
+            "span_s": [float(start), float(end)], "sensors": {}}
+    for s, r in recs.items():
+        i = TC_SENSORS.index(s)
+        t = t_abs[s]
+        arr["quat"][:, i] = resample_quat(t, r.quat, t_out, max_gap)
+        for k in ("acc", "gyro", "mag"):
+            arr[k][:, i] = resample_linear(t, getattr(r, k), t_out, max_gap)
+        info["sensors"][s] = {"file": str(r.path), "input_fps": r.fps, "samples": len(r),
+                              "channels": [k for k in ("quat", "acc", "gyro", "mag") if getattr(r, k) is not None],
+                              "lost_output_frames": int((~np.isfinite(arr["quat"][:, i]).all(-1)).sum())}
+    info["missing_sensors"] = [s for s in TC_SENSORS if s not in recs]
+    return arr, info
 
 
 # ---------------------------------------------------------------------------

@@ -45,10 +45,10 @@ from typing import NamedTuple
 import numpy as np
 from scipy.ndimage import median_filter
 
-from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.interpolation import lerp_fill, slerp_fill
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
+from totalcap.sim.formats.alignment import RULES, Alignment, align_streams  # noqa: F401 (re-exported)
 
-RULES = ("start", "end", "auto")
 
 
 # ---------------------------------------------------------------------------
@@ -275,36 +275,107 @@ def _startup(q: np.ndarray, ok: np.ndarray, thr: float, p: CleanParams) -> int:
         t0 = nxt
 
 
-def _slerp_fill(q: np.ndarray, lost: np.ndarray) -> np.ndarray:
-    """Replace ``lost`` samples of ``q (T, 4)`` by slerp between the nearest kept ones (edges hold)."""
-    out = q.copy()
-    idx = np.nonzero(~lost)[0]
-    miss = np.nonzero(lost)[0]
-    if len(idx) == 0 or len(miss) == 0:
-        return out
-    k = np.searchsorted(idx, miss)
-    lo, hi = idx[np.clip(k - 1, 0, len(idx) - 1)], idx[np.clip(k, 0, len(idx) - 1)]
-    a, b = q[lo], q[hi]
-    b = np.where(np.sum(a * b, -1, keepdims=True) < 0, -b, b)
-    t = np.where(hi > lo, (miss - lo) / np.maximum(hi - lo, 1), 0.0)
-    t = np.where(miss < idx[0], 1.0, t)         # before the first kept sample: hold it
-    out[miss] = cv.quat_slerp(a, b, t)
-    # keep the sign continuous with the sample before (shorter arc)
-    prev = np.clip(miss - 1, 0, None)
-    flip = np.sum(out[miss] * out[prev], -1) < 0
-    out[miss[flip]] *= -1
-    return out
+def _invalid_samples(chans: dict, s: int, absent: list, valid: np.ndarray | None, p: CleanParams):
+    """``(bad, norm)`` for sensor ``s`` of :func:`clean_imu`'s channels: ``bad`` maps each
+    present channel to its ``(T,)`` invalid samples (an absent channel has none), ``norm (T,)`` the
+    quaternion norms; ``valid (T,)`` or None are the reader's packet flags."""
+    q = np.asarray(chans["quat"][:, s], float)
+    T = len(q)
+    with np.errstate(invalid="ignore"):
+        nq = np.linalg.norm(q, axis=-1)
+        bad_q = ~np.isfinite(nq) | (np.abs(nq - 1.0) > p.norm_tol)
+        if p.identity_invalid:
+            bad_q |= np.all(q == np.array([1.0, 0.0, 0.0, 0.0]), axis=-1)
+        if valid is not None:
+            lost = ~np.asarray(valid, bool)
+            if absent:   # the reader's flag also fires on the absent channel's NaN
+                lost &= ~np.all([np.isfinite(np.asarray(chans[c][:, s], float)).all(-1)
+                                 for c in chans if chans[c] is not None and c not in absent], axis=0)
+            bad_q |= lost
+        bad = {"quat": bad_q}
+        for c, x in chans.items():
+            if c == "quat" or x is None:
+                continue
+            v = np.asarray(x[:, s], float)
+            if c in absent:
+                bad[c] = np.zeros(T, bool)
+            elif c == "acc":
+                bad[c] = ~np.isfinite(v).all(-1) | np.all(v == 0, -1) | (np.abs(v) > p.acc_max).any(-1)
+            elif c == "gyro":
+                bad[c] = ~np.isfinite(v).all(-1) | (np.abs(v) > p.gyro_max).any(-1)
+            else:
+                bad[c] = ~np.isfinite(v).all(-1)
+    return bad, nq
 
 
-def _lerp_fill(x: np.ndarray, lost: np.ndarray) -> np.ndarray:
-    out = x.copy()
-    idx = np.nonzero(~lost)[0]
-    miss = np.nonzero(lost)[0]
-    if len(idx) == 0 or len(miss) == 0:
-        return out
-    for c in range(x.shape[1]):
-        out[miss, c] = np.interp(miss, idx, x[idx, c])
-    return out
+def _spike_samples(chans: dict, s: int, qn: np.ndarray, bad: dict, absent: list, thr: float,
+                   p: CleanParams) -> dict:
+    """Isolated outliers ``(T,)`` of each present channel of sensor ``s`` (``qn (T, 4)``: its unit
+    quaternions, NaN where invalid; ``thr`` the jump threshold in radians)."""
+    T = len(qn)
+    spikes = {"quat": _quat_spikes(qn, ~bad["quat"], thr, p.max_run)}
+    floors = {"acc": p.acc_spike, "gyro": p.gyro_spike, "mag": p.mag_spike}
+    for c in ("acc", "gyro", "mag"):
+        if chans[c] is not None:
+            spikes[c] = np.zeros(T, bool) if c in absent else \
+                _vector_spikes(np.asarray(chans[c][:, s], float), ~bad[c], floors[c], p.spike_k, p.max_run)
+    return spikes
+
+
+def _report_sensor(rep: StreamReport, name: str, qn: np.ndarray, start: np.ndarray, bad: dict,
+                   any_bad: np.ndarray, spikes: dict, thr: float, p: CleanParams) -> None:
+    """Fill in one sensor's start-up, invalid samples, outliers and jumps that stay."""
+    n0 = int(start.sum())
+    if n0:
+        rep.startup[name] = n0
+    inval = np.nonzero(any_bad & ~start)[0]
+    if len(inval):
+        rep.invalid[name] = [int(t) for t in inval]
+    outl = sorted((int(t), c) for c, m in spikes.items() for t in np.nonzero(m & ~start & ~bad[c])[0])
+    if outl:
+        rep.outliers[name] = outl
+    # jumps that stay: steps above the threshold between kept samples, after the start-up
+    kept = ~start & ~bad["quat"] & ~spikes["quat"]
+    ki = np.nonzero(kept)[0]
+    if len(ki) > 1:
+        st = _angle(qn[ki[:-1]], qn[ki[1:]])
+        # a discontinuity: large, and `jump_ratio` times the steps around it (fast but
+        # smooth motion has neighbouring steps of the same size)
+        nb = median_filter(st, size=5, mode="nearest")
+        j = ki[1:][(st > thr) & (st > p.jump_ratio * nb)]
+        if len(j):
+            rep.jumps[name] = [int(t) for t in j]
+
+
+def _repair(out: dict, chans: dict, s: int, qn: np.ndarray, start: np.ndarray, bad: dict, spikes: dict,
+            absent: list) -> np.ndarray:
+    """Repair, in the copies ``out``, sensor ``s``'s start-up, invalid and spike samples of every
+    present channel (slerp for the quaternion, linear for vectors); returns the repaired ``(T,)``."""
+    fix_any = np.zeros(len(qn), bool)
+    for c, x in out.items():
+        if x is None or c in absent:
+            continue
+        fix = start | bad[c] | spikes[c]
+        if not fix.any():
+            continue
+        src = qn if c == "quat" else np.asarray(chans[c][:, s], float)
+        keep = ~fix
+        if not keep.any():
+            continue
+        filled = slerp_fill(np.nan_to_num(src), fix) if c == "quat" else lerp_fill(np.nan_to_num(src), fix)
+        x[fix, s] = filled[fix].astype(x.dtype, copy=False)
+        fix_any |= fix
+    return fix_any
+
+
+def _check_shapes(quat: np.ndarray, acc: np.ndarray, gyro, mag) -> None:
+    """``ValueError`` unless ``quat`` is ``(T, S, 4)`` and ``acc``, ``gyro``, ``mag`` (or None) ``(T, S, 3)``."""
+    if quat.ndim != 3 or quat.shape[-1] != 4 or acc.shape != quat.shape[:2] + (3,):
+        raise ValueError(f"quat must be (T, S, 4) and acc (T, S, 3), got {quat.shape} and {acc.shape}")
+    T, S = quat.shape[:2]
+    for nm, x in (("gyro", gyro), ("mag", mag)):
+        if x is not None and np.shape(x) != (T, S, 3):
+            raise ValueError(f"{nm} must be ({T}, {S}, 3), got {np.shape(x)}")
 
 
 def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None, mag: np.ndarray | None = None,
@@ -331,12 +402,8 @@ def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None,
     p = params or CleanParams()
     quat = np.asarray(quat)
     acc = np.asarray(acc)
-    if quat.ndim != 3 or quat.shape[-1] != 4 or acc.shape != quat.shape[:2] + (3,):
-        raise ValueError(f"quat must be (T, S, 4) and acc (T, S, 3), got {quat.shape} and {acc.shape}")
+    _check_shapes(quat, acc, gyro, mag)
     T, S = quat.shape[:2]
-    for nm, x in (("gyro", gyro), ("mag", mag)):
-        if x is not None and np.shape(x) != (T, S, 3):
-            raise ValueError(f"{nm} must be ({T}, {S}, 3), got {np.shape(x)}")
     if names is None:
         names = TC_SENSORS if S == len(TC_SENSORS) else tuple(f"sensor{i + 1}" for i in range(S))
     rep = report if report is not None else StreamReport()
@@ -354,78 +421,20 @@ def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None,
         absent = [c for c in ("acc", "gyro", "mag") if chans[c] is not None and not np.isfinite(chans[c][:, s]).any()]
         if absent:
             rep.absent[name] = absent
-        with np.errstate(invalid="ignore"):
-            nq = np.linalg.norm(q, axis=-1)
-            bad_q = ~np.isfinite(nq) | (np.abs(nq - 1.0) > p.norm_tol)
-            if p.identity_invalid:
-                bad_q |= np.all(q == np.array([1.0, 0.0, 0.0, 0.0]), axis=-1)
-            if valid is not None:
-                lost = ~np.asarray(valid[:, s], bool)
-                if absent:   # the reader's flag also fires on the absent channel's NaN
-                    lost &= ~np.all([np.isfinite(np.asarray(chans[c][:, s], float)).all(-1)
-                                     for c in chans if chans[c] is not None and c not in absent], axis=0)
-                bad_q |= lost
-            bad = {"quat": bad_q}
-            for c, x in chans.items():
-                if c == "quat" or x is None:
-                    continue
-                v = np.asarray(x[:, s], float)
-                if c in absent:
-                    bad[c] = np.zeros(T, bool)
-                elif c == "acc":
-                    bad[c] = ~np.isfinite(v).all(-1) | np.all(v == 0, -1) | (np.abs(v) > p.acc_max).any(-1)
-                elif c == "gyro":
-                    bad[c] = ~np.isfinite(v).all(-1) | (np.abs(v) > p.gyro_max).any(-1)
-                else:
-                    bad[c] = ~np.isfinite(v).all(-1)
+        bad, nq = _invalid_samples(chans, s, absent, None if valid is None else valid[:, s], p)
+        bad_q = bad["quat"]
         any_bad = np.any(list(bad.values()), axis=0)
         qn = np.where(bad_q[:, None], np.nan, q / np.where(nq > 0, nq, 1.0)[:, None])
         if bad_q.all():
             rep.dead.append(name)
             valid_out[:, s] = False
             continue
-        spikes = {"quat": _quat_spikes(qn, ~bad_q, thr, p.max_run)}
-        floors = {"acc": p.acc_spike, "gyro": p.gyro_spike, "mag": p.mag_spike}
-        for c in ("acc", "gyro", "mag"):
-            if chans[c] is not None:
-                spikes[c] = np.zeros(T, bool) if c in absent else \
-                    _vector_spikes(np.asarray(chans[c][:, s], float), ~bad[c], floors[c], p.spike_k, p.max_run)
+        spikes = _spike_samples(chans, s, qn, bad, absent, thr, p)
         n0 = _startup(qn, ~any_bad & ~np.any(list(spikes.values()), axis=0), thr, p)
         start = np.zeros(T, bool)
         start[:n0] = True
-        if n0:
-            rep.startup[name] = int(n0)
-        inval = np.nonzero(any_bad & ~start)[0]
-        if len(inval):
-            rep.invalid[name] = [int(t) for t in inval]
-        outl = sorted((int(t), c) for c, m in spikes.items() for t in np.nonzero(m & ~start & ~bad[c])[0])
-        if outl:
-            rep.outliers[name] = outl
-        # jumps that stay: steps above the threshold between kept samples, after the start-up
-        kept = ~start & ~bad_q & ~spikes["quat"]
-        ki = np.nonzero(kept)[0]
-        if len(ki) > 1:
-            st = _angle(qn[ki[:-1]], qn[ki[1:]])
-            # a discontinuity: large, and `jump_ratio` times the steps around it (fast but
-            # smooth motion has neighbouring steps of the same size)
-            nb = median_filter(st, size=5, mode="nearest")
-            j = ki[1:][(st > thr) & (st > p.jump_ratio * nb)]
-            if len(j):
-                rep.jumps[name] = [int(t) for t in j]
-        fix_any = np.zeros(T, bool)
-        for c, x in out.items():
-            if x is None or c in absent:
-                continue
-            fix = start | bad[c] | spikes[c]
-            if not fix.any():
-                continue
-            src = qn if c == "quat" else np.asarray(chans[c][:, s], float)
-            keep = ~fix
-            if not keep.any():
-                continue
-            filled = _slerp_fill(np.nan_to_num(src), fix) if c == "quat" else _lerp_fill(np.nan_to_num(src), fix)
-            x[fix, s] = filled[fix].astype(x.dtype, copy=False)
-            fix_any |= fix
+        _report_sensor(rep, name, qn, start, bad, any_bad, spikes, thr, p)
+        fix_any = _repair(out, chans, s, qn, start, bad, spikes, absent)
         valid_out[:, s] = ~(fix_any | any_bad)
         rep.repaired += int(fix_any.sum())
     return CleanedImu(out["quat"], out["acc"], out["gyro"], out["mag"], valid_out, rep)
@@ -605,96 +614,8 @@ def estimate_lag(imu_quat: np.ndarray, *, gt_ori: np.ndarray | None = None, gt_p
     return LagEstimate(best, sub, curve[best], max(others) if others else float("nan"), curve, method, used)
 
 
-# ---------------------------------------------------------------------------
-# Alignment of streams of unequal length
-# ---------------------------------------------------------------------------
-@dataclass
-class Alignment:
-    """A common frame index over several streams.
-
-    Attributes:
-        rule: the rule used.
-        num_frames: ``T``, frames every stream has.
-        offsets: stream -> index in that stream of common frame 0.
-        lengths: stream -> its length.
-    """
-
-    rule: str
-    num_frames: int
-    offsets: dict
-    lengths: dict
-
-    @property
-    def slices(self) -> dict:
-        """stream -> ``slice`` of its frames that make the common index."""
-        return {s: slice(o, o + self.num_frames) for s, o in self.offsets.items()}
-
-    @property
-    def dropped(self) -> dict:
-        """stream -> (frames cut at the start, frames cut at the end)."""
-        return {s: (o, self.lengths[s] - o - self.num_frames) for s, o in self.offsets.items()}
-
-    def to_dict(self) -> dict:
-        return {"rule": self.rule, "num_frames": int(self.num_frames),
-                "offsets": {k: int(v) for k, v in self.offsets.items()},
-                "dropped": {k: [int(a), int(b)] for k, (a, b) in self.dropped.items()}}
-
-
-def align_streams(lengths: Mapping[str, int], rule: str = "start", lag: int | Mapping[str, int] | None = None,
-                  ref: str | None = None, report: StreamReport | None = None) -> Alignment:
-    """Align streams of unequal length to one frame index, by an explicit rule.
-
-    Stream ``s`` frame ``j + d_s`` is reference frame ``j``, with
-
-    * ``'start'``: ``d_s = lag_s`` (the first frames are the same instant);
-    * ``'end'``:   ``d_s = (L_s - L_ref) + lag_s`` (the last frames are);
-    * ``'auto'``:  ``d_s = lag_s`` where ``lag_s`` is *measured* (:func:`estimate_lag` with
-      ``search='both'`` returns the start-referenced offset); ``lag`` is required.
-
-    The result keeps the frames every stream has (``T = min(L_s - d_s) - max(-d_s)``).
-
-    Args:
-        lengths: stream name -> number of frames (e.g. ``{'gt': 4901, 'imu': 4903, 'video': 4900}``).
-        rule: ``'start'``, ``'end'`` or ``'auto'``.
-        lag: frames each stream lags the reference: an int applies to ``'imu'``, a mapping to the
-            streams it names; others 0. Positive = late.
-        ref: the reference stream (default ``'gt'`` when present, else the first).
-        report: a :class:`StreamReport` to record the lengths and the alignment in.
-
-    Returns:
-        :class:`Alignment` (``.slices``, ``.offsets``, ``.num_frames``, ``.dropped``).
-    """
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
-    lengths = {k: int(v) for k, v in lengths.items()}
-    if not lengths:
-        return Alignment(rule, 0, {}, {})
-    ref = ref or ("gt" if "gt" in lengths else next(iter(lengths)))
-    if ref not in lengths:
-        raise ValueError(f"reference stream {ref!r} not among {list(lengths)}")
-    if lag is None:
-        if rule == "auto":
-            raise ValueError("rule='auto' needs the measured lag: lag=estimate_lag(..., search='both').frames")
-        lags = {}
-    elif isinstance(lag, Mapping):
-        lags = {k: int(v) for k, v in lag.items()}
-        unknown = set(lags) - set(lengths)
-        if unknown:
-            raise ValueError(f"lag for unknown stream(s) {sorted(unknown)}")
-    else:
-        if "imu" not in lengths:
-            raise ValueError("an int lag applies to the 'imu' stream, which is not among the lengths")
-        lags = {"imu": int(lag)}
-    L0 = lengths[ref]
-    d = {s: (L - L0 if rule == "end" else 0) + lags.get(s, 0) for s, L in lengths.items()}
-    lo = max(-v for v in d.values())
-    hi = min(L - d[s] for s, L in lengths.items())
-    T = max(0, hi - lo)
-    al = Alignment(rule, T, {s: lo + d[s] for s in lengths}, lengths)
-    if report is not None:
-        report.lengths.update(lengths)
-        report.alignment = al.to_dict()
-    return al
+# Alignment of streams of unequal length: :mod:`totalcap.sim.formats.alignment`
+# (``Alignment``, ``align_streams`` and ``RULES`` are imported above).
 
 
 # ---------------------------------------------------------------------------
@@ -739,3 +660,23 @@ def prepare_streams(lengths: Mapping[str, int], *, imu=None, gt_ori: np.ndarray 
                 lags = {"imu": est.frames}
     al = align_streams(lengths, rule, lags, report=report)
     return al, imu, report
+
+
+def load_clean_sequence(root, subject: str, seq: str, *, quat_order: str | None = None, align: str = "auto",
+                        lag_frames: int = 0, clean: bool = True, max_lag: int = 10, load_mattes: bool = False):
+    """:func:`totalcap.sim.formats.totalcapture.load_sequence` with the streams prepared.
+
+    The IMU stream is cleaned (``clean``: :func:`clean_imu`; a dataset without a manifest
+    counts identity quaternions as invalid) and, for ``align='auto'``, its lag measured
+    against the ground truth (± ``max_lag`` frames); see :func:`prepare_streams`. What was
+    found is in :attr:`Sequence.streams` (a :class:`StreamReport`).
+    """
+    from totalcap.sim.formats import totalcapture as tc
+
+    files = tc.read_sequence_files(root, subject, seq, quat_order=quat_order)
+    if not files.lengths:
+        return tc.aligned_sequence(files, None, load_mattes=load_mattes)
+    al, imu, report = prepare_streams(files.lengths, imu=files.imu, gt_ori=files.gt_ori, gt_pos=files.gt_pos,
+                                      rule=align, lag=int(lag_frames), clean=clean, max_lag=max_lag, fps=files.fps,
+                                      params=CleanParams(identity_invalid=files.manifest is None))
+    return tc.aligned_sequence(files, al, imu=imu, streams=report, load_mattes=load_mattes)

@@ -1,11 +1,13 @@
 """Where the generator's shards run: this machine's processes, or a Ray cluster.
 
-A shard is one subject × sequence and :func:`totalcap.sim.studio.generate.run_shard` is a pure function of
-``(cfg, shard)``, so every engine writes the same bytes. An engine has one method::
+A shard is one subject × sequence and its runner (:func:`totalcap.sim.studio.generate.run_shard`) is a
+pure function of ``(cfg, shard)``, so every engine writes the same bytes. An engine has one method::
 
-    engine.run(cfg, shards, progress, finished) -> None
+    engine.run(cfg, shards, progress, finished, run_shard=None) -> None
 
-``progress(n)`` (or None) is told the frames done; ``finished(shard, err)`` is called once per
+``run_shard(cfg, shard, progress=None) -> record`` is the shard runner, given by the caller
+(:func:`totalcap.sim.studio.generate.generate` passes its own); an engine made with ``run=`` uses that
+one instead (this module does not import the generator). ``progress(n)`` (or None) is told the frames done; ``finished(shard, err)`` is called once per
 shard on the calling thread, after the shard's folder is final (``err=None``) or when the shard
 failed for its own reason (``err`` one of :data:`SHARD_ERRORS`: a BVH that cannot be
 retargeted, a bad value). Any other exception is a system failure and is raised.
@@ -90,8 +92,8 @@ class LocalEngine:
         self.workers = int(workers)
         self._run = run
 
-    def run(self, cfg, shards, progress, finished) -> None:
-        run = self._run or _run_shard
+    def run(self, cfg, shards, progress, finished, run_shard: Callable | None = None) -> None:
+        run = _runner(self._run, run_shard)
         if self.workers <= 1:
             for s in shards:
                 try:
@@ -104,10 +106,13 @@ class LocalEngine:
             _run_pool(cfg, shards, self.workers, progress, finished, run)
 
 
-def _run_shard(cfg, shard, progress=None):
-    from totalcap.sim.studio.generate import run_shard
-
-    return run_shard(cfg, shard, progress=progress)
+def _runner(own: Callable | None, given: Callable | None) -> Callable:
+    """The shard runner an engine uses: its own (``run=`` at construction), else the caller's."""
+    run = own or given
+    if run is None:
+        raise TypeError("no shard runner: pass run_shard= (e.g. totalcap.sim.studio.generate.run_shard) "
+                        "or make the engine with run=")
+    return run
 
 
 def _pool_worker(run, cfg, shard, queue) -> dict:
@@ -195,7 +200,7 @@ class RayEngine:
             (tasks return the files, the driver writes them).
         max_retries: Ray's retries of a task whose worker died, or that raised ``OSError``.
         run: the shard function ``run(cfg, shard, progress=None) -> record`` executed by the
-            tasks (default :func:`totalcap.sim.studio.generate.run_shard`); must be importable or picklable.
+            tasks (default: the ``run_shard`` given to :meth:`run`); must be importable or picklable.
     """
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, output: str = "shared",
@@ -225,18 +230,19 @@ class RayEngine:
                                 "cluster's token (RAY_AUTH_TOKEN or ~/.ray/auth_token)?") from None
         return True
 
-    def run(self, cfg, shards, progress, finished) -> None:
+    def run(self, cfg, shards, progress, finished, run_shard: Callable | None = None) -> None:
         ray = self.ray
         shards = list(shards)
         if not shards:
             return
+        run = _runner(self._run, run_shard)
         if self.output == "shared":
             cfg = replace(cfg, out=str(Path(cfg.out).resolve()))   # out is not in cfg.digest()
         started = self._connect()
         task = ray.remote(num_cpus=1, max_retries=self.max_retries,
                           retry_exceptions=[OSError])(_ray_shard_task)
         cwd = os.getcwd()
-        pending = {task.remote(cfg, s, self.output, cwd, self._run): s for s in shards}
+        pending = {task.remote(cfg, s, self.output, cwd, run): s for s in shards}
         failures = []   # system failures after Ray's retries: the others still complete
         try:
             while pending:
@@ -276,13 +282,12 @@ class RayEngine:
                                f"retry them (finished shards are kept). First: {s.key}: {e}") from e
 
 
-def _ray_shard_task(cfg, shard, output: str, cwd: str, run=None) -> dict:
+def _ray_shard_task(cfg, shard, output: str, cwd: str, run: Callable) -> dict:
     """The body of one Ray task: run the shard, in ``cwd`` when this node has it (so relative
     inputs resolve as on the driver). 'driver' output: in a node-local temporary folder, and
     return ``{'record', 'files': {name: zlib bytes}}``; 'shared': return ``{'record'}``."""
     import totalcap.sim  # noqa: F401  (MUJOCO_GL before mujoco)
 
-    run = run or _run_shard
     old = os.getcwd()
     if os.path.isdir(cwd):
         os.chdir(cwd)

@@ -48,6 +48,7 @@ import numpy as np
 from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.errors import FormatError, UserError, atomic_write_text
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS
+from totalcap.sim.formats import layout
 
 MANIFEST_FORMAT = "totalcap-sim/1"
 SEQUENCE_KINDS = ("rom", "walking", "freestyle", "acting")
@@ -208,15 +209,6 @@ def _procedural_names() -> list[str]:
     return [f"{kind}{k}" for kind in GENERATORS for k in (1, 2, 3)]
 
 
-def _procedural(cfg: GenerateConfig, subject_index: int, name: str):
-    """Procedural motion ``name`` of a subject, on the subject's skeleton (depends only on
-    (seed, subject, name))."""
-    from totalcap.sim.studio.motions import library
-
-    skel = subject_shape(cfg, subject_index).skeleton()
-    return library(_library_seed(cfg, subject_index), float(cfg.seconds), skel, names=[name])[name]
-
-
 def guess_kind(name: str) -> str:
     """TotalCapture sequence type of a motion named ``name``: 'walking', 'rom', 'acting' or
     'freestyle' (the default) from words in the name."""
@@ -311,18 +303,17 @@ def _written_rig(cfg: GenerateConfig, rig):
 
 
 def _load_motion(cfg: GenerateConfig, shard: Shard, skel):
-    from totalcap.sim.studio.retarget import prepare_motion
+    """The shard's motion on ``skel`` at ``cfg.fps`` (:func:`totalcap.sim.studio.sources.load_motion`; a
+    procedural one drawn on the subject's skeleton, depending only on (seed, subject, name)), cut
+    to ``max_frames`` and centred as ``cfg`` asks; and the retarget report (None if not retargeted)."""
+    from totalcap.sim.studio.sources import load_motion
 
     if shard.source.startswith("procedural:"):
-        m = _procedural(cfg, shard.subject_index, shard.source.split(":", 1)[1])
-        rep = None
-        same = (m.skeleton.names == skel.names and np.allclose(m.skeleton.offsets, skel.offsets))
-        if not same or abs(m.fps - cfg.fps) > 1e-9:
-            m, rep = prepare_motion(m, skel, fps=cfg.fps)
+        m, rep = load_motion(shard.source, skel, seed=_library_seed(cfg, shard.subject_index),
+                             seconds=float(cfg.seconds), fps=cfg.fps,
+                             draw_on=subject_shape(cfg, shard.subject_index).skeleton())
     else:
-        from totalcap.sim.formats.bvh import read_bvh
-
-        m, rep = prepare_motion(read_bvh(shard.source), skel, fps=cfg.fps)
+        m, rep = load_motion(shard.source, skel, fps=cfg.fps)
     if cfg.max_frames:
         m = m.slice(0, int(cfg.max_frames))
     if cfg.center:
@@ -335,17 +326,11 @@ def _load_motion(cfg: GenerateConfig, shard: Shard, skel):
 
 def shard_paths(subject: str, seq: str) -> dict[str, str]:
     """File names of one shard (relative to its folder)."""
-    n = subject[1:]
-    return {
-        "gt_pos": "gt_skel_gbl_pos.txt", "gt_ori": "gt_skel_gbl_ori.txt",
-        "sensors_aux": f"{seq}_Xsens_AuxFields.sensors", "sensors_xsens": f"s{n}_{seq}_Xsens.sensors",
-        "calib_ref": f"s{n}_{seq}_calib_imu_ref.txt", "calib_bone": f"s{n}_{seq}_calib_imu_bone.txt",
-        "bvh": f"{seq}_ZXY_Yup.bvh",
-    }
+    return layout.shard_files(subject, seq)
 
 
 def matte_name(subject: str, seq: str, cam: int) -> str:
-    return f"TC_{subject}_{seq}_cam{cam}_matte.mkv"
+    return layout.matte_name(subject, seq, cam)
 
 
 def run_shard(cfg: GenerateConfig, shard: Shard, progress=None) -> dict:
@@ -371,15 +356,18 @@ def run_shard(cfg: GenerateConfig, shard: Shard, progress=None) -> dict:
 
 def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool = False,
                fallback: str | None = None) -> dict:
+    """:func:`run_shard` in one playback mode (``physics``, or kinematic; ``fallback``: why physics
+    failed). Over 60 lines: the temporary folder, the writers and the renderer live and are cleaned
+    up on failure as one unit; the frame loop and the record are their own functions."""
     import mujoco
 
     from totalcap.sim.formats.bvh import write_bvh
     from totalcap.sim.formats.mattes import MatteWriter
     from totalcap.sim.formats.totalcapture import GroundTruthWriter, SensorsWriter, write_imu_calibration
     from totalcap.sim.studio.humanoid import compile_humanoid
-    from totalcap.sim.studio.imu import IMU_PRESETS, ImuSimulator
-    from totalcap.sim.studio.playback import foot_points, iter_playback
-    from totalcap.sim.studio.render import MATTE_PRESETS, MatteNoiser, SilhouetteRenderer
+    from totalcap.sim.studio.imu import ImuSimulator
+    from totalcap.sim.studio.playback import iter_playback
+    from totalcap.sim.studio.render import MatteNoiser, SilhouetteRenderer
 
     out = Path(cfg.out)
     final = out / shard.subject / shard.seq
@@ -399,13 +387,7 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
             from totalcap.sim.studio.physics import PhysicsConfig, PhysicsPlayback
 
             phys = PhysicsPlayback(compile_humanoid(shape, cameras=rig), motion, PhysicsConfig())
-        em = imu_model(cfg)
-        if not shard.source.startswith("procedural:") and em.calib_pose == "tpose":
-            # a mocap clip does not start with the T-pose a real calibration would use: calibrate
-            # against the true bone rotations of the first second instead (still from the noisy
-            # readings, so mounting and fusion errors stay in the written calibration)
-            em = replace(em, calib_pose="vicon")
-        imu = ImuSimulator(hum, em, rng_imu, fps=cfg.fps)
+        imu = ImuSimulator(hum, _shard_imu_model(cfg, shard), rng_imu, fps=cfg.fps)
         renderer = SilhouetteRenderer(hum.model, rig, hum.body_geom_ids)
         noiser = MatteNoiser(matte_model(cfg), rng_matte, rig)
         names = shard_paths(shard.subject, shard.seq)
@@ -420,28 +402,8 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
                   for k, c in enumerate(rig)]
         writers += mattes
         stage = _MatteStage(noiser, mattes)
-        try:
-            data = mujoco.MjData(hum.model)
-            pending = 0
-            for i, d in (phys if physics else iter_playback(hum, motion, data)):
-                fr = imu.step(d)
-                stage.put(renderer.render(d), foot_points(hum, d))
-                writers[0].write(d.xpos[body], d.xquat[body])
-                writers[1].write(fr.quat, fr.acc, fr.gyro, fr.mag)
-                if cfg.xsens_sensors:
-                    writers[2].write(fr.quat, fr.acc)
-                pending += 1
-                if progress is not None and pending >= 30:
-                    progress(pending)
-                    pending = 0
-            stage.finish()
-            if progress is not None and pending:
-                progress(pending)
-        except BaseException:
-            stage.finish(abort=True)
-            for w in writers:
-                w.abort()
-            raise
+        frames = phys if physics else iter_playback(hum, motion, mujoco.MjData(hum.model))
+        _write_frames(frames, hum, imu, renderer, stage, writers, body, cfg.xsens_sensors, progress)
         for w in writers:
             w.close()
         renderer.close()
@@ -452,28 +414,8 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
         write_bvh(tmp / names["bvh"], phys.simulated_motion() if physics else motion, up="y", unit_m=cv.INCH,
                   rotation_order="ZXY")   # physics: the simulated body, as the ground truth
         files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
-        info = imu.info()
-        record = {
-            "subject": shard.subject,
-            "seq": shard.seq,
-            "source": shard.source,
-            "source_sha256": None if shard.source.startswith("procedural:") else _sha256(Path(shard.source)),
-            "config_sha256": cfg.digest(),
-            "frames": T,
-            "fps": cfg.fps,
-            "motion": {"name": motion.name, "meta": _jsonable(motion.meta)},
-            "retarget": None if rep is None else {"scheme": rep.scheme, "missing": list(rep.missing),
-                                                 "dropped": list(rep.dropped), "scale": float(rep.scale)},
-            "imu": _jsonable(info),
-            "imu_lost": [[int(t), s] for t, s in imu.lost_frames],
-            "playback": ({"mode": "physics", "config": phys.cfg.to_dict(),
-                          "summary": _jsonable(phys.log.summary(motion.fps, phys.cfg.fall_height_m)),
-                          **phys.log.per_frame()} if physics else
-                         {"mode": "kinematic", "warning": None if fallback is None else
-                          f"physics playback failed, fell back to kinematic: {fallback}"}),
-            "files": {f"{shard.subject}/{shard.seq}/{k}": v for k, v in files.items()},
-        }
-        atomic_write_text(tmp / "shard.json", json.dumps(record, indent=1, sort_keys=True) + "\n")
+        record = _shard_record(cfg, shard, motion, rep, imu, phys if physics else None, fallback, files)
+        atomic_write_text(tmp / layout.SHARD_RECORD, json.dumps(record, indent=1, sort_keys=True) + "\n")
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
@@ -526,6 +468,74 @@ class _MatteStage:
             raise self.error
 
 
+def _shard_imu_model(cfg: GenerateConfig, shard: Shard):
+    """The IMU error model of a shard: ``cfg``'s, except that a mocap clip, which does not start
+    with the T-pose a real calibration would use, calibrates against the true bone rotations of
+    its first second (``calib_pose='vicon'``; still from the noisy readings, so mounting and
+    fusion errors stay in the written calibration)."""
+    em = imu_model(cfg)
+    if not shard.source.startswith("procedural:") and em.calib_pose == "tpose":
+        em = replace(em, calib_pose="vicon")
+    return em
+
+
+def _write_frames(frames, hum, imu, renderer, stage, writers, body: np.ndarray, xsens: bool, progress) -> None:
+    """Play ``frames`` (``(i, data)`` of a playback) into a shard's writers: the joints' ground
+    truth (``writers[0]``, bodies ``body``), the IMU readings (``writers[1]``, and ``writers[2]``
+    with ``xsens``) and the rendered mattes (``stage``); ``progress(n)`` every 30 frames. On any
+    failure the stage and the writers are aborted."""
+    from totalcap.sim.studio.playback import foot_points
+
+    try:
+        pending = 0
+        for i, d in frames:
+            fr = imu.step(d)
+            stage.put(renderer.render(d), foot_points(hum, d))
+            writers[0].write(d.xpos[body], d.xquat[body])
+            writers[1].write(fr.quat, fr.acc, fr.gyro, fr.mag)
+            if xsens:
+                writers[2].write(fr.quat, fr.acc)
+            pending += 1
+            if progress is not None and pending >= 30:
+                progress(pending)
+                pending = 0
+        stage.finish()
+        if progress is not None and pending:
+            progress(pending)
+    except BaseException:
+        stage.finish(abort=True)
+        for w in writers:
+            w.abort()
+        raise
+
+
+def _shard_record(cfg: GenerateConfig, shard: Shard, motion, rep, imu, phys, fallback: str | None,
+                  files: dict[str, str]) -> dict:
+    """A shard's record (``shard.json``): source, config digest, frames, motion, retarget report,
+    IMU info and lost samples, the playback (``phys``: the physics playback, None: kinematic, with
+    ``fallback`` saying why physics failed) and the sha256 of its ``files``."""
+    return {
+        "subject": shard.subject,
+        "seq": shard.seq,
+        "source": shard.source,
+        "source_sha256": None if shard.source.startswith("procedural:") else _sha256(Path(shard.source)),
+        "config_sha256": cfg.digest(),
+        "frames": motion.num_frames,
+        "fps": cfg.fps,
+        "motion": {"name": motion.name, "meta": _jsonable(motion.meta)},
+        "retarget": None if rep is None else {"scheme": rep.scheme, "missing": list(rep.missing),
+                                             "dropped": list(rep.dropped), "scale": float(rep.scale)},
+        "imu": _jsonable(imu.info()),
+        "imu_lost": [[int(t), s] for t, s in imu.lost_frames],
+        "playback": ({"mode": "physics", "config": phys.cfg.to_dict(),
+                      "summary": _jsonable(phys.log.summary(motion.fps, phys.cfg.fall_height_m)),
+                      **phys.log.per_frame()} if phys is not None else
+                     {"mode": "kinematic", "warning": None if fallback is None else
+                      f"physics playback failed, fell back to kinematic: {fallback}"}),
+        "files": {f"{shard.subject}/{shard.seq}/{k}": v for k, v in files.items()},
+    }
+
+
 def _jsonable(x):
     """JSON-ready copy: numpy arrays/scalars to lists/numbers, floats rounded to 12 digits."""
     if isinstance(x, dict):
@@ -576,18 +586,18 @@ def _subject_record(cfg: GenerateConfig, i: int) -> dict:
 
 def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]) -> dict:
     """Merge the finished shards' ``shard.json`` into ``OUT/manifest.json`` (atomic)."""
-    from totalcap.sim.core.camera import format_calibration
+    from totalcap.sim.formats.calibration import format_calibration
 
     out = Path(cfg.out)
     records = {}
     for s in shards:
-        p = out / s.subject / s.seq / "shard.json"
+        p = out / s.subject / s.seq / layout.SHARD_RECORD
         if p.is_file():
             records[s.key] = json.loads(p.read_text())
-    files = {"calibration.cal": _sha256(out / "calibration.cal")}
+    files = {layout.CALIBRATION: _sha256(out / layout.CALIBRATION)}
     for r in records.values():
         files.update(r["files"])
-        files[f"{r['subject']}/{r['seq']}/shard.json"] = _sha256(out / r["subject"] / r["seq"] / "shard.json")
+        files[f"{r['subject']}/{r['seq']}/{layout.SHARD_RECORD}"] = _sha256(out / r["subject"] / r["seq"] / layout.SHARD_RECORD)
     man = {
         "format": MANIFEST_FORMAT,
         "generator": "totalcap generate",
@@ -607,7 +617,7 @@ def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]
             "mattes": "FFV1 grey 8 bit, foreground probability x 255, frame i = ground-truth line i",
             "bvh": "the played motion on the subject skeleton: inches, Y up, ZXY, root 6 channels",
         },
-        "calibration": {"file": "calibration.cal",
+        "calibration": {"file": layout.CALIBRATION,
                         "true_calibration_cal": format_calibration(_rig(cfg)),
                         "written_with_error": cfg.matte_noise != "none"},
         "subjects": {f"S{i}": _subject_record(cfg, i) for i in subject_indices(cfg)},
@@ -616,15 +626,25 @@ def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]
         "skipped": skipped,
         "files": dict(sorted(files.items())),
     }
-    atomic_write_text(out / "manifest.json", json.dumps(man, indent=1, sort_keys=True) + "\n")
+    atomic_write_text(out / layout.MANIFEST, json.dumps(man, indent=1, sort_keys=True) + "\n")
     return man
 
 
-def _done(cfg: GenerateConfig, shard: Shard) -> bool:
-    p = Path(cfg.out) / shard.subject / shard.seq / "shard.json"
+def _done(cfg: GenerateConfig, shard: Shard, log) -> bool:
+    """Whether ``shard`` is finished in ``cfg.out`` (its ``shard.json`` is there). A record that
+    does not parse (truncated, not UTF-8, not a JSON object) is removed, so the shard is redone,
+    and ``log`` says so naming the file; a record of another configuration raises UserError."""
+    p = Path(cfg.out) / shard.subject / shard.seq / layout.SHARD_RECORD
     if not p.is_file():
         return False
-    rec = json.loads(p.read_text())
+    try:
+        rec = json.loads(p.read_text(encoding="utf-8"))
+        if not isinstance(rec, dict):
+            raise ValueError(f"a JSON {type(rec).__name__}, not an object")
+    except ValueError as e:           # JSONDecodeError and UnicodeDecodeError included
+        log(f"warning: {p}: not a valid shard record ({e}); redoing shard {shard.key}")
+        p.unlink()
+        return False
     if rec.get("config_sha256") != cfg.digest():
         raise UserError(f"{cfg.out} holds {shard.key} generated with another configuration; "
                         "use a new --out or delete that folder")
@@ -651,17 +671,18 @@ def generate(cfg: GenerateConfig, progress: bool = True, workers: int = 1, log=N
     Returns the output folder. A shard that fails (e.g. a BVH that cannot be retargeted) is
     reported and skipped; the others are still written.
     """
-    from totalcap.sim.core.camera import write_calibration
+    from totalcap.sim.formats.calibration import write_calibration
 
     log = log or (lambda s: print(s, file=sys.stderr))
     out = Path(cfg.out)
+    shards, skipped = plan_shards(cfg)       # bad motions and a bad rig fail here, before any output
+    written_rig = _written_rig(cfg, _rig(cfg))
     out.mkdir(parents=True, exist_ok=True)
-    shards, skipped = plan_shards(cfg)
     for s in skipped:
         log(f"skipped motion: {s['error']}")
     _clean_stale(out)
-    write_calibration(out / "calibration.cal", _written_rig(cfg, _rig(cfg)))
-    todo = [s for s in shards if not _done(cfg, s)]
+    write_calibration(out / layout.CALIBRATION, written_rig)
+    todo = [s for s in shards if not _done(cfg, s, log)]
     failed: list[dict] = []
     bar = None
     if progress:
@@ -682,7 +703,7 @@ def generate(cfg: GenerateConfig, progress: bool = True, workers: int = 1, log=N
     try:
         from totalcap.sim.studio.engines import LocalEngine
 
-        (engine or LocalEngine(workers)).run(cfg, todo, bar.update if bar else None, finished)
+        (engine or LocalEngine(workers)).run(cfg, todo, bar.update if bar else None, finished, run_shard=run_shard)
     finally:
         if bar is not None:
             bar.close()

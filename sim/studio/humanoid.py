@@ -442,27 +442,9 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
             raise ValueError(f"unknown IMU sensors {sorted(unknown)}; expected names from {TC_SENSORS}")
         mounts.update(imu_mounts)
 
-    spec = mujoco.MjSpec()
-    spec.modelname = f"totalcap_{shape.name}"
-    spec.option.timestep = 1.0 / 240.0
-    spec.option.magnetic = np.array(MAGNETIC_FIELD)
-    spec.option.gravity = np.array([0.0, 0.0, -cv.GRAVITY])
-    spec.compiler.degree = False
-    spec.visual.global_.offwidth = 640
-    spec.visual.global_.offheight = 480
+    spec = _new_spec(shape.name)
     if floor:
-        spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-                         builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256, rgb1=[0.55, 0.62, 0.70], rgb2=[0.10, 0.12, 0.15])
-        tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                               builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=512, height=512,
-                               rgb1=[0.35, 0.37, 0.40], rgb2=[0.28, 0.30, 0.33])
-        mat = spec.add_material(name="floor", texrepeat=[8, 8], reflectance=0.05)
-        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
-        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[20.0, 20.0, 0.1],
-                                material="floor", contype=0, conaffinity=1, condim=3)
-        spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 6.0], dir=[0.0, 0.0, -1.0], diffuse=[0.8, 0.8, 0.8],
-                                 castshadow=False)
-
+        _add_floor(spec)
     bodies = {}
     sensor_of_bone = {}
     for s in TC_SENSORS:
@@ -476,27 +458,7 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
                                              group=IMU_SITE_GROUP + 1)
             continue
         parent_body = spec.worldbody if par < 0 else bodies[skel.names[par]]
-        b = parent_body.add_body(name=name, pos=skel.offsets[j], quat=[1.0, 0.0, 0.0, 0.0])
-        bodies[name] = b
-        if par < 0:
-            b.add_freejoint(name="root")
-        else:
-            b.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_BALL, range=[0.0, ball_range(name)],
-                        limited=mujoco.mjtLimited.mjLIMITED_TRUE)
-        g = geoms[name]
-        kw = dict(name=name, type=g.type, mass=masses[name], contype=1, conaffinity=0, condim=3,
-                  rgba=list(SKIN_RGBA), group=1)
-        if g.fromto is not None:
-            kw.update(size=[g.size[0], 0.0, 0.0], fromto=list(g.fromto))
-        elif g.vert is not None:
-            spec.add_mesh(name=f"{name}_mesh", uservert=g.vert.ravel().tolist())
-            kw.update(meshname=f"{name}_mesh")
-        else:
-            kw.update(size=list(g.size), pos=list(g.pos), quat=list(g.quat))
-        b.add_geom(**kw)
-        if name.endswith("Foot"):
-            for k, p in _foot_sole_points(skel, name[:-4], shape.height).items():
-                b.add_site(name=f"{name}_{k}", pos=list(p), size=[0.005, 0.005, 0.005], group=IMU_SITE_GROUP + 1)
+        bodies[name] = b = _add_segment(spec, parent_body, skel, j, geoms[name], masses[name], shape.height)
         for sensor in sensor_of_bone.get(name, ()):
             m = mounts[sensor]
             b.add_site(name=f"imu_{sensor}", pos=list(m.pos), quat=list(m.quat), type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -513,6 +475,62 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
         spec.visual.global_.offwidth = max(640, max(int(c.width) for c in cameras))
         spec.visual.global_.offheight = max(480, max(int(c.height) for c in cameras))
     return spec
+
+
+def _new_spec(name: str) -> mujoco.MjSpec:
+    """An empty ``MjSpec`` named ``totalcap_<name>``: radians, 240 Hz, gravity and the magnetic
+    field of :data:`MAGNETIC_FIELD`, a 640x480 offscreen buffer."""
+    spec = mujoco.MjSpec()
+    spec.modelname = f"totalcap_{name}"
+    spec.option.timestep = 1.0 / 240.0
+    spec.option.magnetic = np.array(MAGNETIC_FIELD)
+    spec.option.gravity = np.array([0.0, 0.0, -cv.GRAVITY])
+    spec.compiler.degree = False
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    return spec
+
+
+def _add_floor(spec: mujoco.MjSpec) -> None:
+    """The floor plane z = 0 (checkered, colliding with the body geoms), a sky box and a light."""
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256, rgb1=[0.55, 0.62, 0.70], rgb2=[0.10, 0.12, 0.15])
+    tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                           builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=512, height=512,
+                           rgb1=[0.35, 0.37, 0.40], rgb2=[0.28, 0.30, 0.33])
+    mat = spec.add_material(name="floor", texrepeat=[8, 8], reflectance=0.05)
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[20.0, 20.0, 0.1],
+                            material="floor", contype=0, conaffinity=1, condim=3)
+    spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 6.0], dir=[0.0, 0.0, -1.0], diffuse=[0.8, 0.8, 0.8],
+                             castshadow=False)
+
+
+def _add_segment(spec: mujoco.MjSpec, parent_body, skel: Skeleton, j: int, g: "_Geom", mass: float,
+                 height: float):
+    """The body of joint ``j`` under ``parent_body``: its joint (the free root or a limited ball),
+    its geom ``g`` of ``mass`` kg (a mesh added to ``spec``), and a foot's sole sites; returns it."""
+    name, par = skel.names[j], skel.parents[j]
+    b = parent_body.add_body(name=name, pos=skel.offsets[j], quat=[1.0, 0.0, 0.0, 0.0])
+    if par < 0:
+        b.add_freejoint(name="root")
+    else:
+        b.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_BALL, range=[0.0, ball_range(name)],
+                    limited=mujoco.mjtLimited.mjLIMITED_TRUE)
+    kw = dict(name=name, type=g.type, mass=mass, contype=1, conaffinity=0, condim=3,
+              rgba=list(SKIN_RGBA), group=1)
+    if g.fromto is not None:
+        kw.update(size=[g.size[0], 0.0, 0.0], fromto=list(g.fromto))
+    elif g.vert is not None:
+        spec.add_mesh(name=f"{name}_mesh", uservert=g.vert.ravel().tolist())
+        kw.update(meshname=f"{name}_mesh")
+    else:
+        kw.update(size=list(g.size), pos=list(g.pos), quat=list(g.quat))
+    b.add_geom(**kw)
+    if name.endswith("Foot"):
+        for k, p in _foot_sole_points(skel, name[:-4], height).items():
+            b.add_site(name=f"{name}_{k}", pos=list(p), size=[0.005, 0.005, 0.005], group=IMU_SITE_GROUP + 1)
+    return b
 
 
 @dataclass(frozen=True, eq=False)

@@ -374,8 +374,16 @@ class ImuSimulator:
         S = len(self.sensors)
         r_head, r_mount, r_bias, r_mag, r_time, r_noise, r_ori, r_loss = rng.spawn(8)
         self._r_noise, self._r_ori, self._r_loss = r_noise, r_ori, r_loss
+        self._draw_constants(S, r_head, r_mount, r_bias, r_mag, r_time, r_ori)
+        self._sample_stds()
+        self._init_soft_tissue()
+        self._init_stream(S)
 
-        # per-sequence constants
+    def _draw_constants(self, S: int, r_head, r_mount, r_bias, r_mag, r_time, r_ori) -> None:
+        """The per-sequence constants (each drawn from its own generator): the global heading,
+        mounting misalignments, biases, initial orientation errors, the floor's magnetic dipoles and
+        the time offset."""
+        em = self.em
         self.heading = (math.radians(em.global_heading_deg) if em.global_heading_deg is not None
                         else float(r_head.uniform(0.0, 2 * math.pi)))
         self._q_gw = heading_quat(self.heading)
@@ -394,7 +402,10 @@ class ImuSimulator:
         self._dip_m = mdir * em.mag_disturbance * em.mag_dipole_depth_m ** 3 / 2.0
         self.time_offset = float(r_time.uniform(*em.time_offset_s))
 
-        # per-sample stds
+    def _sample_stds(self) -> None:
+        """Per-sample standard deviations of the white noises and random walks at ``fps``, and the
+        tilt error's and magnetic low-pass's per-sample factors."""
+        em = self.em
         self._acc_w, self._acc_rw = discrete_std(em.acc_noise_ug * _UG, em.acc_bias_rw_ug * _UG, self.fps)
         self._gyr_w, self._gyr_rw = discrete_std(em.gyro_noise_dps * _DEG, em.gyro_bias_rw_dps * _DEG, self.fps)
         self._mag_w, _ = discrete_std(em.mag_noise_mgauss * 1e-3 / em.earth_field_gauss, 0.0, self.fps)
@@ -402,7 +413,9 @@ class ImuSimulator:
         self._tilt_phi = math.exp(-self.dt / em.ori_tilt_tau_s)
         self._maglp_a = 1.0 - math.exp(-self.dt / em.mag_heading_tau_s)
 
-        # soft tissue oscillators
+    def _init_soft_tissue(self) -> None:
+        """The soft-tissue oscillators (translation, rotation) of each sensor."""
+        em = self.em
         hz = np.array([em.soft_tissue_hz.get(s, em.soft_tissue_hz["default"]) for s in self.sensors], float)
         self._st_on = em.soft_tissue_scale > 0
         self._st_T = _oscillator(hz[:, 0], em.soft_tissue_damping, self.dt) + (2 * math.pi * hz[:, 0],)
@@ -410,7 +423,9 @@ class ImuSimulator:
         self._xT = self._xR = None  # (S, 2, 3) states [x, v], set on the first frame
         self._prev_gyro_site = None
 
-        # streaming state
+    def _init_stream(self, S: int) -> None:
+        """The streaming state: random walks, packet loss, the delay buffer, the calibration sums."""
+        em = self.em
         self._acc_walk = np.zeros((S, 3))
         self._gyr_walk = np.zeros((S, 3))
         self._head_walk = np.zeros(S)

@@ -513,15 +513,73 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
         from totalcap.sim.core.topology import default_skeleton
 
         target = default_skeleton(1.75)
+    scheme, joint_map = _resolve_map(src, target, joint_map)
+    mapped = _map_joints(src, target, joint_map)
+    rest_t = target.rest_positions()
+    rest_s = src.skeleton.rest_positions()
+    P_s, G_s = src.fk()
+    eps = 1e-6 * max(src.skeleton.height(), 1e-9)
+    pairs = _rest_pairs(target, mapped, rest_t, rest_s, eps)
+    C = _rest_corrections(target, mapped, pairs)
+    G_t, have = _mapped_globals(target, mapped, pairs, C, P_s, cv.quat_to_mat(G_s), eps)
+    if twist not in ("auto", "rest", "hinges", "data"):
+        raise ValueError(f"twist must be 'auto', 'rest', 'hinges' or 'data', got {twist!r}")
+    upright = bool((C[0] @ np.array([0.0, 0.0, 1.0]))[2] >= np.cos(np.deg2rad(30.0)))
+    if twist == "auto":
+        twist = "hinges" if upright else "data"
+    if twist == "hinges":
+        _fix_hinges(target, pairs, G_t, have)
+    elif twist == "data":
+        _fix_twists(target, mapped, pairs, G_t, have)
+    Gq = cv.mat_to_quat(G_t)
+    _fill_missing(target, Gq, have, rest_t)
+    scale = _root_scale(src, target, mapped, rest_t, rest_s)
+    root = scale * P_s[:, mapped[0]]
+    if flatten_feet is None:
+        flatten_feet = not upright or _foot_rest_differs(target, mapped, pairs, C)
+    flattened = _flatten_feet(target, Gq, root, src.fps, mapped) if flatten_feet else {}
+    for j in range(target.num_joints):              # end sites: identity local -> parent's global
+        if target.names[j] in target.end_sites:
+            Gq[:, j] = Gq[:, target.parents[j]]
+    local = cv.quat_fix_sign(cv.quat_normalize(local_from_global(target, Gq)), axis=0)
+    report = _report(scheme, src, target, mapped, scale)
+    meta = dict(src.meta)
+    meta["retarget"] = {"scheme": scheme, "scale": float(scale), "missing": report.missing, "dropped": report.dropped,
+                        "foot_pitch_deg": flattened, "twist": twist}
+    return Motion(target, root, local, src.fps, name=src.name, meta=meta), report
+
+
+def _report(scheme: str, src: Motion, target: Skeleton, mapped: dict[int, int], scale: float) -> RetargetReport:
+    """The :class:`RetargetReport` of a mapping: the joints mapped, the target's missing and the
+    source's dropped ones (end sites aside), the root scale."""
+    used = set(mapped.values())
+    return RetargetReport(
+        scheme=scheme,
+        mapped={target.names[j]: src.skeleton.names[s] for j, s in sorted(mapped.items())},
+        missing=[n for j, n in enumerate(target.names) if j not in mapped],
+        dropped=[n for i, n in enumerate(src.skeleton.names) if i not in used and n not in src.skeleton.end_sites],
+        scale=float(scale),
+    )
+
+
+def _resolve_map(src: Motion, target: Skeleton, joint_map: dict | None) -> tuple[str, dict]:
+    """``(scheme, joint_map)``: the built-in map detected from the source names when ``joint_map``
+    is None, else the given one (its scheme's name if it is a built-in map, 'user' otherwise;
+    UserError when it names joints the target lacks)."""
     if joint_map is None:
         scheme = detect_scheme(src.skeleton.names)
-        joint_map = JOINT_MAPS[scheme]
-    else:
-        scheme = next((k for k, v in JOINT_MAPS.items() if v is joint_map), "user")
-        unknown = sorted(set(joint_map) - set(target.names))
-        if unknown:
-            raise UserError(f"joint map names target joints {unknown} that the target skeleton lacks "
-                            f"(it has {list(target.names)})")
+        return scheme, JOINT_MAPS[scheme]
+    scheme = next((k for k, v in JOINT_MAPS.items() if v is joint_map), "user")
+    unknown = sorted(set(joint_map) - set(target.names))
+    if unknown:
+        raise UserError(f"joint map names target joints {unknown} that the target skeleton lacks "
+                        f"(it has {list(target.names)})")
+    return scheme, joint_map
+
+
+def _map_joints(src: Motion, target: Skeleton, joint_map: dict) -> dict[int, int]:
+    """``{target joint index: source joint index}`` of the map's joints found in the source
+    (:class:`_Names`); UserError when the target root maps to none."""
     look = _Names(src.skeleton)
     mapped: dict[int, int] = {}
     for tname, spec in joint_map.items():
@@ -533,31 +591,35 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
     if 0 not in mapped:
         raise UserError(f"the target root {target.names[0]!r} maps to no source joint "
                         f"(map says {joint_map.get(target.names[0])!r}; source has {list(src.skeleton.names)[:10]}...)")
+    return mapped
 
-    Jt = target.num_joints
-    T = src.num_frames
-    rest_t = target.rest_positions()
-    rest_s = src.skeleton.rest_positions()
-    P_s, G_s = src.fk()
-    Gs_m = cv.quat_to_mat(G_s)                    # (T, Js, 3, 3)
-    eps = 1e-6 * max(src.skeleton.height(), 1e-9)
 
-    # --- per-joint rest directions (target, source) to nearest mapped descendants; a zero-length
-    # source bone (CMU's lowerback, collars) is skipped down its chain; a Left/Right pair of
-    # children becomes their difference (the lateral axis), so landmarks placed differently
-    # forward/down in the two skeletons (CMU's hip joints) do not tilt the pelvis or chest
-    pairs: dict[int, list[tuple[np.ndarray, np.ndarray, tuple[int, int | None]]]] = {}
+def _rest_ends(target: Skeleton, j: int, mapped: dict[int, int], rest_t: np.ndarray, rest_s: np.ndarray,
+               eps: float) -> list[int]:
+    """The mapped descendants of target joint ``j`` its rest directions point to: a zero-length
+    source bone (CMU's lowerback, collars) is skipped down its chain."""
+    ends = []
+    for m in _mapped_descendants(target, j, mapped):
+        while np.linalg.norm(rest_s[mapped[m]] - rest_s[mapped[j]]) <= eps:
+            nxt = _mapped_descendants(target, m, mapped)
+            if len(nxt) != 1:
+                m = None
+                break
+            m = nxt[0]
+        if m is not None and np.linalg.norm(rest_t[m] - rest_t[j]) > 1e-9:
+            ends.append(m)
+    return ends
+
+
+def _rest_pairs(target: Skeleton, mapped: dict[int, int], rest_t: np.ndarray, rest_s: np.ndarray,
+                eps: float) -> dict[int, list[tuple[np.ndarray, np.ndarray, tuple[int, int | None]]]]:
+    """Per mapped joint, its rest directions ``(target unit vector, source unit vector, (a, b))``
+    to its mapped descendants (:func:`_rest_ends`): from the joint to ``a``, or, for a Left/Right
+    pair of children, from ``b`` to ``a`` (the lateral axis), so landmarks placed differently
+    forward/down in the two skeletons (CMU's hip joints) do not tilt the pelvis or chest."""
+    pairs = {}
     for j in mapped:
-        ends = []
-        for m in _mapped_descendants(target, j, mapped):
-            while np.linalg.norm(rest_s[mapped[m]] - rest_s[mapped[j]]) <= eps:
-                nxt = _mapped_descendants(target, m, mapped)
-                if len(nxt) != 1:
-                    m = None
-                    break
-                m = nxt[0]
-            if m is not None and np.linalg.norm(rest_t[m] - rest_t[j]) > 1e-9:
-                ends.append(m)
+        ends = _rest_ends(target, j, mapped, rest_t, rest_s, eps)
         vecs = []
         used = set()
         for m in ends:
@@ -575,27 +637,34 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
             if np.linalg.norm(dt) > 1e-9 and np.linalg.norm(ds) > eps:
                 lst.append((_unit(dt), _unit(ds), (a, b)))
         pairs[j] = lst
+    return pairs
 
-    def _multi(lst) -> bool:
-        if len(lst) < 2:
-            return False
-        A = np.array([p[0] for p in lst])
-        return np.linalg.matrix_rank(A, tol=1e-3) >= 2
 
-    # --- constant corrections C_j
+def _spans_plane(lst) -> bool:
+    """Whether rest directions ``lst`` (of :func:`_rest_pairs`) fix a rotation (two independent ones)."""
+    if len(lst) < 2:
+        return False
+    A = np.array([p[0] for p in lst])
+    return np.linalg.matrix_rank(A, tol=1e-3) >= 2
+
+
+def _rest_corrections(target: Skeleton, mapped: dict[int, int], pairs: dict) -> dict[int, np.ndarray]:
+    """The constant rest-pose corrections ``C_j (3, 3)`` of the mapped joints (the source's rest
+    directions onto the target's: Kabsch with two or more, the least rotation with one, the
+    nearest corrected ancestor's with none; the root's first)."""
     C: dict[int, np.ndarray] = {}
     root_pairs = pairs[0]
-    if _multi(root_pairs):
+    if _spans_plane(root_pairs):
         C[0] = _kabsch(np.array([p[0] for p in root_pairs]), np.array([p[1] for p in root_pairs]))
     elif root_pairs:
         C[0] = cv.quat_to_mat(cv.rotation_between(root_pairs[0][0], root_pairs[0][1]))
     else:
         C[0] = np.eye(3)
-    for j in range(1, Jt):
+    for j in range(1, target.num_joints):
         if j not in mapped:
             continue
         lst = pairs[j]
-        if _multi(lst):
+        if _spans_plane(lst):
             C[j] = _kabsch(np.array([p[0] for p in lst]), np.array([p[1] for p in lst]))
         elif lst:
             C[j] = cv.quat_to_mat(cv.rotation_between(C[0] @ lst[0][0], lst[0][1])) @ C[0]
@@ -604,8 +673,16 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
             while a >= 0 and a not in C:
                 a = target.parents[a]
             C[j] = C[a] if a >= 0 else C[0]
+    return C
 
-    # --- per-frame globals of mapped joints
+
+def _mapped_globals(target: Skeleton, mapped: dict[int, int], pairs: dict, C: dict, P_s: np.ndarray,
+                    Gs_m: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(G_t (T, Jt, 3, 3), have (Jt,))``: per-frame global rotations of the mapped joints (end
+    sites aside) and which joints have one. Two or more rest directions: Kabsch of the source's
+    per-frame directions; otherwise the source's global times ``C_j``, turned so the one
+    direction points where the source's bone does."""
+    T, Jt = len(P_s), target.num_joints
     G_t = np.tile(np.eye(3), (T, Jt, 1, 1))
     have = np.zeros(Jt, bool)
     for j in sorted(mapped):
@@ -613,7 +690,7 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
             continue
         s = mapped[j]
         lst = pairs[j]
-        if _multi(lst):
+        if _spans_plane(lst):
             dirs_s = np.stack([_unit(P_s[:, mapped[a]] - (P_s[:, mapped[b]] if b is not None else P_s[:, s]))
                                for _, _, (a, b) in lst], axis=1)                                    # (T, K, 3)
             dirs_t = np.broadcast_to(np.array([p[0] for p in lst]), dirs_s.shape)
@@ -629,20 +706,15 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
                 G = fix @ G
         G_t[:, j] = G
         have[j] = True
+    return G_t, have
 
-    if twist not in ("auto", "rest", "hinges", "data"):
-        raise ValueError(f"twist must be 'auto', 'rest', 'hinges' or 'data', got {twist!r}")
-    upright = bool((C[0] @ np.array([0.0, 0.0, 1.0]))[2] >= np.cos(np.deg2rad(30.0)))
-    if twist == "auto":
-        twist = "hinges" if upright else "data"
-    if twist == "hinges":
-        _fix_hinges(target, pairs, G_t, have)
-    elif twist == "data":
-        _fix_twists(target, mapped, pairs, G_t, have)
 
-    # --- missing joints: interpolate inside chains, else the parent's rotation
-    Gq = cv.mat_to_quat(G_t)
-    for j in range(Jt):
+def _fill_missing(target: Skeleton, Gq: np.ndarray, have: np.ndarray, rest_t: np.ndarray) -> None:
+    """Global quaternions ``Gq (T, Jt, 4)`` (in place) of the joints without one (end sites
+    aside): slerped inside a chain between the nearest ancestor and the single-child descendant
+    that have one, by rest length along it; else the ancestor's. Sets ``have``."""
+    T = len(Gq)
+    for j in range(target.num_joints):
         if have[j] or target.names[j] in target.end_sites:
             continue
         a = target.parents[j]
@@ -669,51 +741,27 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
         elif a >= 0:
             Gq[:, j] = Gq[:, a]
         have[j] = True
-    # --- root translation scaled by the leg-length ratio
+
+
+def _root_scale(src: Motion, target: Skeleton, mapped: dict[int, int], rest_t: np.ndarray,
+                rest_s: np.ndarray) -> float:
+    """The root translation's scale: the leg-length ratio target / source, or without mapped legs
+    the ratio of the summed mapped bone lengths (1 when the source has none)."""
     tnames = {n: i for i, n in enumerate(target.names)}
     src_idx = {target.names[j]: s for j, s in mapped.items()}
     lt = _leg_length(target, tnames, rest_t)
     ls = _leg_length(src.skeleton, src_idx, rest_s)
     if lt and ls:
-        scale = lt / ls
-    else:  # no legs mapped: the ratio of summed mapped bone lengths
-        num = den = 0.0
-        for j, s in mapped.items():
-            p = target.parents[j]
-            if p in mapped:
-                num += np.linalg.norm(rest_t[j] - rest_t[p])
-                den += np.linalg.norm(rest_s[s] - rest_s[mapped[p]])
-        scale = num / den if den > 0 else 1.0
-    root = scale * P_s[:, mapped[0]]
-
-    # --- feet flat in stance where the source's foot landmarks differ from the target's
-    if flatten_feet is None:
-        flatten_feet = not upright or _foot_rest_differs(target, mapped, pairs, C)
-    flattened = _flatten_feet(target, Gq, root, src.fps, mapped) if flatten_feet else {}
-
-    # end sites: identity local -> parent's global
-    for j in range(Jt):
-        if target.names[j] in target.end_sites:
-            Gq[:, j] = Gq[:, target.parents[j]]
-    local = cv.quat_fix_sign(cv.quat_normalize(local_from_global(target, Gq)), axis=0)
-
-    used = set(mapped.values())
-    report = RetargetReport(
-        scheme=scheme,
-        mapped={target.names[j]: src.skeleton.names[s] for j, s in sorted(mapped.items())},
-        missing=[n for j, n in enumerate(target.names) if j not in mapped],
-        dropped=[n for i, n in enumerate(src.skeleton.names) if i not in used and n not in src.skeleton.end_sites],
-        scale=float(scale),
-    )
-    meta = dict(src.meta)
-    meta["retarget"] = {"scheme": scheme, "scale": float(scale), "missing": report.missing, "dropped": report.dropped,
-                        "foot_pitch_deg": flattened, "twist": twist}
-    return Motion(target, root, local, src.fps, name=src.name, meta=meta), report
+        return lt / ls
+    num = den = 0.0
+    for j, s in mapped.items():
+        p = target.parents[j]
+        if p in mapped:
+            num += np.linalg.norm(rest_t[j] - rest_t[p])
+            den += np.linalg.norm(rest_s[s] - rest_s[mapped[p]])
+    return num / den if den > 0 else 1.0
 
 
-# ---------------------------------------------------------------------------
-# Resampling and grounding
-# ---------------------------------------------------------------------------
 def resample(motion: Motion, fps: float = 60.0) -> Motion:
     """Resample ``motion`` to ``fps`` frames per second over the same duration.
 

@@ -18,7 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from totalcap.sim.core.camera import Camera, look_at, read_calibration
+from totalcap.sim.core.camera import Camera, look_at
+from totalcap.sim.formats.calibration import read_calibration
 
 DESIGN_WIDTH, DESIGN_HEIGHT = 1920, 1080
 """Resolution the default rig is designed at (that of the TotalCapture videos)."""

@@ -12,14 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from totalcap.cli.commands import import_xsens as imp
+from totalcap.sim.formats import xsens as imp
 from totalcap.cli import main
 from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.errors import FormatError
 from totalcap.sim.formats.totalcapture import load_sequence, read_sensors
 from totalcap.sim.core.topology import TC_SENSORS
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "imu"
 AXIS = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
 RATE = 1.3  # rad/s
 
@@ -64,16 +63,16 @@ def test_alignment_resampling_and_gaps(tmp_path):
     t = 0.22 + np.arange(T) / 60.0
     ip, il = TC_SENSORS.index("Pelvis"), TC_SENSORS.index("L_LowLeg")
     # slerp of a constant-rate rotation is exact (up to the export's 6 decimals)
-    assert np.degrees(cv.quat_angle(imu.quat[:, ip], truth_quat(t, np.array([1.0, 0, 0, 0])))).max() < 1e-3
+    assert np.degrees(cv.quat_angle(imu.quat[:, ip], truth_quat(t, np.array([1.0, 0, 0, 0])))).max() < 2e-4  # measured 9.0e-5
     ok = np.isfinite(imu.quat[:, il]).all(-1)
     q0b = cv.axis_angle_to_quat(np.array([0, 0, 1.0]), np.array(0.7))
-    assert np.degrees(cv.quat_angle(imu.quat[ok, il], truth_quat(t[ok], q0b))).max() < 1e-3
+    assert np.degrees(cv.quat_angle(imu.quat[ok, il], truth_quat(t[ok], q0b))).max() < 2e-4     # measured 8.7e-5
     # the gap (counters 150..174 missing: 1.49 s < t < 1.75 s) is written as lost samples
     in_gap = (t > 1.49 + 1e-9) & (t < 1.75 - 1e-9)
     np.testing.assert_array_equal(~ok, in_gap)
     assert not imu.valid[in_gap, il].any()
     # linear channels: acc follows sin/cos of the counter clock; the tibia export has no gyro -> nan
-    np.testing.assert_allclose(imu.acc[:, ip, 0], np.sin(t), atol=2e-4)
+    np.testing.assert_allclose(imu.acc[:, ip, 0], np.sin(t), atol=2.5e-5)     # measured 1.1e-5
     assert np.isnan(imu.gyro[:, il]).all() and np.allclose(imu.gyro[:, ip], AXIS * RATE, atol=1e-6)
     # sensors not in the map are nan throughout; provenance is written beside
     others = [i for i in range(13) if i not in (ip, il)]
@@ -125,13 +124,13 @@ def test_map_errors(tmp_path, capsys):
     assert main(["import-xsens", "--map", str(amb), "--out", str(tmp_path / "o"), "--seq", "Bad_Name", str(a)]) == 2
 
 
-@pytest.mark.skipif(not DATA.is_dir(), reason="shared/data not available")
-def test_real_opensense_exports(tmp_path):
+def test_real_opensense_exports(shared_data, tmp_path):
     """Two real MTw exports (100 Hz, Mat[r][c] orientation, acc only) -> 60 Hz; output samples at
     times shared with the input (every 50 ms) equal the input samples."""
     from totalcap.sim.formats.xsens import read_xsens_export
 
-    pel, tib = DATA / "xsens_mtmanager_pelvis_100hz.txt", DATA / "xsens_mtmanager_tibia_r_100hz.txt"
+    imu_dir = shared_data / "imu"
+    pel, tib = imu_dir / "xsens_mtmanager_pelvis_100hz.txt", imu_dir / "xsens_mtmanager_tibia_r_100hz.txt"
     mp = tmp_path / "map.json"
     mp.write_text(json.dumps({"Pelvis": "pelvis", "R_LowLeg": "tibia_r"}))
     assert main(["import-xsens", "--map", str(mp), "--out", str(tmp_path), str(pel), str(tib)]) == 0
@@ -144,8 +143,8 @@ def test_real_opensense_exports(tmp_path):
         i = TC_SENSORS.index(name)
         q = imu.quat[:, i]
         k = np.arange(0, len(q), 3)                               # 60 Hz frame 3k = 100 Hz sample 5k
-        assert np.degrees(cv.quat_angle(q[k], rec.quat[5 * k // 3])).max() < 1e-4
+        assert np.degrees(cv.quat_angle(q[k], rec.quat[5 * k // 3])).max() < 2.5e-6   # measured 1.0e-6
         np.testing.assert_allclose(imu.acc[k, i], rec.acc[5 * k // 3], atol=1e-6)
         # gravity check through the resampled stream: R acc is vertical, ~9.8 m/s²
         g = cv.quat_rotate(q, imu.acc[:, i])
-        assert abs(np.median(g[:, 2]) - 9.8) < 0.3
+        assert abs(np.median(g[:, 2]) - 9.8) < 0.08       # measured 0.037

@@ -1,6 +1,5 @@
 """``totalcap inspect``: facts of a BVH file and its playback quality on the humanoid."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,6 @@ from totalcap.cli.commands.inspect import inspect_bvh
 from totalcap.sim.core.motion import Motion
 from totalcap.sim.core.topology import TC_JOINTS, default_skeleton
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
 KEYS = {"joints", "frames", "fps", "unit_m", "up_axis", "mapped", "missing", "playback_max_error_mm",
         "ground_penetration_max_mm", "foot_skate_mm"}
 
@@ -46,7 +44,7 @@ def test_inspect_json_on_written_bvh(bvh_file, capsys):
     assert r["unit_m"] == pytest.approx(0.01) and r["up_axis"] == "y"
     assert r["mapped"] == {j: j for j in TC_JOINTS} and r["missing"] == []
     assert set(TC_JOINTS) <= set(r["joints"])
-    assert r["playback_max_error_mm"] < 1.0
+    assert r["playback_max_error_mm"] < 1e-9           # measured 4.8e-13
     assert 0.0 <= r["ground_penetration_max_mm"] < 20.0
     assert r["playback_frames"] == 89          # 1.5 s resampled to 60 fps: 44 / 30 * 60 + 1
 
@@ -79,15 +77,13 @@ def test_inspect_user_errors(bvh_file, tmp_path, capsys):
     assert "bad.bvh" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data/bvh not present")
-@pytest.mark.parametrize("name", sorted(p.name for p in DATA.glob("*.bvh")) if DATA.is_dir() else [])
-def test_real_bvh_files_play_back(name):
-    """Every real BVH plays back with MuJoCo = FK within 1 mm and < 20 mm ground penetration."""
-    r = inspect_bvh(DATA / name)
+def test_real_bvh_files_play_back(shared_bvh):
+    """Every real BVH plays back with MuJoCo = FK (to float precision) and < 20 mm ground penetration."""
+    r = inspect_bvh(shared_bvh)
     assert KEYS <= set(r)
     assert r["frames"] > 50 and r["fps"] in (pytest.approx(30.0, rel=1e-3), pytest.approx(120.0, rel=1e-3))
     assert len(r["mapped"]) >= 19
-    assert r["playback_max_error_mm"] < 1.0
+    assert r["playback_max_error_mm"] < 1e-9           # measured 3.2e-12
     assert r["ground_penetration_max_mm"] < 20.0
     assert 0.0 < r["foot_skate_mm"] < 100.0
     json.dumps(r)                                          # JSON-ready

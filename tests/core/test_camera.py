@@ -6,7 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from totalcap.sim.core.camera import Camera, format_calibration, look_at, read_calibration, write_calibration
+from totalcap.sim.core.camera import Camera, look_at
+from totalcap.sim.formats.calibration import format_calibration, read_calibration, write_calibration
 from totalcap.sim.core.errors import FormatError
 from totalcap.sim.studio.rig import DESIGN_HEIGHT, DESIGN_WIDTH, VOLUME_CENTER, default_rig, load_rig
 
@@ -77,7 +78,7 @@ def test_real_format_snippet_reads_to_sensible_cameras(tmp_path):
         assert np.dot(c.R[2], to_target / np.linalg.norm(to_target)) > np.cos(np.deg2rad(0.01))
         uv, z = c.project(REAL_TARGET_ZUP)
         assert z > 5.0
-        np.testing.assert_allclose(uv, [c.cx, c.cy], atol=0.1)
+        np.testing.assert_allclose(uv, [c.cx, c.cy], atol=2e-7)   # measured 8.2e-8 px
         assert c.R[1, 2] < -0.9
 
 

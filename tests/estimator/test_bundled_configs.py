@@ -29,7 +29,7 @@ def test_fine_tuning_steps_change_only_the_schedule_and_add_subjects():
 
 
 def test_bundled_model_was_trained_by_the_last_step():
-    m = torch.load(BUNDLED_DIR / "model.pt", map_location="cpu", weights_only=False)
+    m = torch.load(BUNDLED_DIR / "model.pt", map_location="cpu", weights_only=True)
     stored = m["meta"]["training"]
     want = load_config(SCRIPTS / STEPS[-1]).to_dict()
     # the stored config went through JSON: compare in that form

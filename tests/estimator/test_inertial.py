@@ -6,7 +6,6 @@ joint limits, after a 1 s T-pose hold), IMU orientations made from
 joints of that motion by the project FK.
 """
 import warnings
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -129,7 +128,7 @@ def test_exact_calibration_joints_within_5mm():
     reached = sensor_reached(d.sk)
     assert {"LeftFoot", "RightToe_End", "Spine"} <= {n for n, r in zip(d.sk.names, reached) if r}
     err = np.linalg.norm(rel(pos) - rel(d.pos), axis=-1) * 1000
-    assert err[:, reached].max() < 5.0
+    assert err[:, reached].max() < 1e-9                 # mm; measured 3.3e-12
     np.testing.assert_allclose(out["joints"], pos[:, [d.sk.index(n) for n in TC_JOINTS]])
     # the upper body follows the interpolation rule: not exact on arbitrary spines, but close
     assert 1.0 < err[:, ~reached].mean() < 80.0
@@ -171,18 +170,18 @@ def test_calibration_from_tpose_recovers_mounts(seed):
         r = ine._calibrate(d.M[calib], None, "tpose", imu_motion=d.M)
     assert r["info"]["heading_method"] == "knee hinge axis"
     err = np.degrees(cv.quat_angle(r["q_ib"], d.q_ib))
-    assert err.max() < 2.0, err
+    assert err.max() < 0.1, err                          # degrees; measured 0.041
     # without ground truth the world's heading is the subject's facing at calibration:
     # R_ref is the true one turned by the subject's initial heading
     q0 = d.gq[0, 0]                                    # pelvis at the hold: a pure heading
     assert np.degrees(cv.quat_angle(q0, cv.rotvec_to_quat([0, 0, cv.quat_to_rotvec(q0)[2]]))) < 1e-6
     expect = cv.quat_mul(cv.quat_conj(q0), d.q_ref[0])
-    assert np.degrees(cv.quat_angle(r["q_ref"], expect)).max() < 2.0
-    assert r["residual_deg"].max() < 1e-4          # a perfectly still hold (float precision)
+    assert np.degrees(cv.quat_angle(r["q_ref"], expect)).max() < 0.1     # measured 0.041
+    assert r["residual_deg"].max() < 1e-9          # a perfectly still hold (float precision; measured 7e-14)
     # told where the subject faced, the world heading is recovered too
     yaw0 = cv.quat_to_rotvec(q0)[2]
     r_f = ine._calibrate(d.M[calib], None, "tpose", imu_motion=d.M, facing=yaw0)
-    assert np.degrees(cv.quat_angle(r_f["q_ref"], d.q_ref)).max() < 2.0
+    assert np.degrees(cv.quat_angle(r_f["q_ref"], d.q_ref)).max() < 0.1  # measured 0.041
     np.testing.assert_allclose(np.degrees(cv.quat_angle(r_f["q_ib"], d.q_ib)), err, atol=1e-6)
     # the public wrapper gives the same
     q_ref, q_ib, res = ine.calibrate_from_pose(d.M[calib], imu_quat_motion=d.M)
@@ -191,13 +190,13 @@ def test_calibration_from_tpose_recovers_mounts(seed):
     win = slice(0, 400)
     r = ine._calibrate(d.M[win], d.gt_ori[win][:, [TC_JOINTS.index(SENSOR_BONE[s]) for s in TC_SENSORS]])
     assert r["info"]["heading_method"].startswith("ground truth")
-    assert np.degrees(cv.quat_angle(r["q_ib"], d.q_ib)).max() < 0.01
-    assert r["residual_deg"].max() < 1e-4           # the 1-D search's resolution
+    assert np.degrees(cv.quat_angle(r["q_ib"], d.q_ib)).max() < 1.5e-5   # measured 6.2e-6
+    assert r["residual_deg"].max() < 1e-5           # the 1-D search's resolution (measured 4.3e-6)
     # ground truth of a static hold cannot fix the heading: it falls back to the knees
     r = ine._calibrate(d.M[calib], d.gt_ori[calib][:, [TC_JOINTS.index(SENSOR_BONE[s]) for s in TC_SENSORS]],
                        imu_motion=d.M)
     assert r["info"]["gt_contrast"] < 1e-6 and r["info"]["heading_method"] == "knee hinge axis"
-    assert np.degrees(cv.quat_angle(r["q_ib"], d.q_ib)).max() < 2.0
+    assert np.degrees(cv.quat_angle(r["q_ib"], d.q_ib)).max() < 0.1     # measured 0.041
 
 
 def test_calibration_without_heading_information_warns():
@@ -239,7 +238,7 @@ def test_packet_loss_is_filled_by_slerp():
     assert np.isfinite(out["joints"]).all()
     err = np.linalg.norm(rel(out["joints"]) - rel(d.gt_pos), axis=-1) * 1000
     reached = sensor_reached(d.sk)[[d.sk.index(n) for n in TC_JOINTS]]
-    assert np.percentile(err[:, reached], 99) < 10.0 and err[:, reached].max() < 30.0
+    assert np.percentile(err[:, reached], 99) < 1.5 and err[:, reached].max() < 6.0   # measured 0.67, 2.9
     # a filled sample lies between its neighbours (slerp), exact at the valid ones
     filled, lost = ine.fill_gaps(M, valid)
     assert cv.quat_angle(filled[valid], d.M[valid]).max() < 1e-9
@@ -268,7 +267,7 @@ def test_sensor_absent_for_whole_sequence():
     assert cv.quat_angle(out["bone_quat"][:, iF], out["bone_quat"][:, iL]).max() < 1e-9
     # everything else is untouched: the left foot joint itself hangs on the (sensored) shank
     err = np.linalg.norm(rel(out["joints"]) - rel(d.gt_pos), axis=-1) * 1000
-    assert err[:, iF].max() < 5.0
+    assert err[:, iF].max() < 1e-9                         # mm; measured 2.3e-12
 
 
 def test_skeleton_from_frames_handles_unaligned_bone_frames():
@@ -303,24 +302,24 @@ def test_estimate_sequence_files_pose_and_defaults():
     assert r.info["calibration"].startswith("files") and r.info["bone_lengths"].startswith("ground truth")
     reached = sensor_reached(d.sk)[[d.sk.index(n) for n in TC_JOINTS]]
     per = np.array([r.errors["per_joint_rel_mm"][n] for n in TC_JOINTS])
-    assert per[reached].max() < 5.0 and r.errors["mpjpe_abs_mm"] < 60
+    assert per[reached].max() < 1e-9 and r.errors["mpjpe_abs_mm"] < 30     # measured 7.6e-13, 15.3
     # with the GT root, absolute == root-relative error (root is exact)
     assert abs(r.errors["mpjpe_abs_mm"] - r.errors["mpjpe_rel_mm"]) < 1e-6
     # calibration estimated from the sequence's first second (static GT -> knee heading)
     r2 = ine.estimate_sequence(seq, calibration="pose")
     assert r2.info["calib_heading_method"] == "knee hinge axis"
-    assert np.degrees(cv.quat_angle(r2.q_ib, d.q_ib)).max() < 2.0
+    assert np.degrees(cv.quat_angle(r2.q_ib, d.q_ib)).max() < 0.1       # measured 0.048
     assert r2.errors["mpjpe_rel_mm"] < r.errors["mpjpe_rel_mm"] + 10
     # height-scaled default bones, external root offset by 10 cm: absolute error grows, relative does not
     root = d.gt_pos[:, 0] + [0.1, 0, 0]
     r3 = ine.estimate_sequence(seq, root=root, bone_lengths="default", height=1.75)
     assert r3.info["bone_lengths"].startswith("default") and r3.info["root"] == "external trajectory"
-    assert abs(r3.errors["mpjpe_rel_mm"] - r.errors["mpjpe_rel_mm"]) < 1.0
-    assert abs(r3.errors["mpjpe_abs_mm"] - 100.0) < 60
+    assert abs(r3.errors["mpjpe_rel_mm"] - r.errors["mpjpe_rel_mm"]) < 1e-9   # measured 1e-13
+    assert abs(r3.errors["mpjpe_abs_mm"] - 100.0) < 2.5                        # measured 1.1
 
 
 def test_bone_lengths_from_the_sequence_bvh(tmp_path):
-    bvh = pytest.importorskip("totalcap.sim.formats.bvh")
+    from totalcap.sim.formats import bvh
     from totalcap.sim.core.motion import Motion
 
     sk = default_skeleton(1.6)
@@ -338,13 +337,14 @@ def test_bone_lengths_from_the_sequence_bvh(tmp_path):
     pos, _ = forward_kinematics(ref, np.zeros((len(d.M), 3)), local_from_global(
         ref, ine.global_rotations({SENSOR_BONE[s]: ine.bone_rotations(d.M, d.q_ref, d.q_ib)[:, i]
                                    for i, s in enumerate(TC_SENSORS)}, ref)))
-    np.testing.assert_allclose(r.joints, pos, atol=1e-4)       # BVH offsets are written in inches, rounded
+    np.testing.assert_allclose(r.joints, pos, atol=1e-9)       # measured 1.3e-14
 
 
 def test_on_disk_round_trip_through_the_dataset_files(tmp_path):
     """Write the synthetic sequence in the TotalCapture layout (the dataset engineer's writers, Vicon
     frame and inches on disk), read it back with load_sequence: the estimator is exact."""
-    tcf = pytest.importorskip("totalcap.sim.formats.totalcapture")
+    from totalcap.sim.formats import totalcapture as tcf
+
     d = scenario(13)
     T = 300
     folder = tmp_path / "S1" / "walking1"
@@ -359,14 +359,13 @@ def test_on_disk_round_trip_through_the_dataset_files(tmp_path):
     r = ine.estimate_sequence(seq)
     reached = sensor_reached(d.sk)[[d.sk.index(n) for n in TC_JOINTS]]
     per = np.array([r.errors["per_joint_rel_mm"][n] for n in TC_JOINTS])
-    assert per[reached].max() < 0.5, per
+    assert per[reached].max() < 1e-5, per                  # mm; measured 5.3e-6
     assert cv.quat_angle(r.bone_quat[:, 0], d.gt_ori[:T, 0]).max() < 1e-6
 
 
 def _simulate(preset, seed, T=480):
     """The IMU engineer's simulator on the MuJoCo humanoid playing a synthetic motion."""
-    pytest.importorskip("mujoco")
-    imu = pytest.importorskip("totalcap.sim.studio.imu")
+    from totalcap.sim.studio import imu
     from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
     from totalcap.sim.core.motion import Motion
     from totalcap.sim.studio.playback import iter_playback
@@ -398,17 +397,14 @@ def test_tpose_calibration_on_simulated_imus(preset, tol_deg):
         assert np.all(res < 1.5)
 
 
-BVH_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
-
-
 @pytest.mark.slow   # ~8-17 s of rendering on the shared machine; the in-memory tests cover the default run
-@pytest.mark.skipif(not (BVH_DIR / "bandai_walk_normal_001.bvh").is_file(), reason="shared/data not available")
-def test_end_to_end_on_a_generated_dataset(tmp_path):
+def test_end_to_end_on_a_generated_dataset(shared_data, tmp_path):
     """The generator (MuJoCo humanoid, IMU simulator 'none', files on disk) -> load_sequence ->
     estimate_sequence. Oracle: the ground truth the generator wrote (MuJoCo body frames)."""
-    gen = pytest.importorskip("totalcap.sim.studio.generate")
-    tcf = pytest.importorskip("totalcap.sim.formats.totalcapture")
-    cfg = gen.GenerateConfig(motions=(str(BVH_DIR / "bandai_walk_normal_001.bvh"),), out=str(tmp_path), subjects=1,
+    from totalcap.sim.formats import totalcapture as tcf
+    from totalcap.sim.studio import generate as gen
+
+    cfg = gen.GenerateConfig(motions=(str(shared_data / "bvh" / "bandai_walk_normal_001.bvh"),), out=str(tmp_path), subjects=1,
                              resolution=(64, 36), imu_noise="none", matte_noise="none", max_frames=120,
                              xsens_sensors=False)
     gen.generate(cfg, progress=False)
@@ -429,8 +425,7 @@ def test_xsens_preset_on_a_procedural_walk_within_40mm():
     """A procedural walk (T-pose hold first) on an unseen-size subject, read by the IMU simulator
     with the 'xsens' error model as the generator does; ground truth from MuJoCo's body frames.
     Every calibration path stays within the 40 mm target (root-relative MPJPE, 21 joints)."""
-    motions = pytest.importorskip("totalcap.sim.studio.motions")
-    imu = pytest.importorskip("totalcap.sim.studio.imu")
+    from totalcap.sim.studio import imu, motions
     from totalcap.sim.formats.totalcapture import ImuData
     from totalcap.sim.studio.humanoid import SUBJECT_SHAPES, compile_humanoid
     from totalcap.sim.studio.playback import iter_playback

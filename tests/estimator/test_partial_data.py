@@ -21,7 +21,7 @@ from totalcap.estimator.model import TotalCaptureModel, visual_joints
 from totalcap.estimator.pvh import PVHCache
 from totalcap.estimator.temporal import TSP, TSPConfig
 from totalcap.estimator.volumetric import VolumetricPoseNet
-from totalcap.sim.formats.totalcapture import load_sequence
+from totalcap.sim.preprocess.streams import load_clean_sequence
 from totalcap.sim.core.topology import TC_SENSORS
 
 from totalcap.estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
@@ -84,7 +84,7 @@ def _check_rows(doc, out, available):
 
 def test_imu_and_vicon_only(tiny_dataset, model_dir, tmp_path, capsys):
     data = _copy(tiny_dataset, tmp_path / "d", "_matte.")
-    seq = load_sequence(data, "S1", "walking2", align="auto", clean=True)
+    seq = load_clean_sequence(data, "S1", "walking2", align="auto")
     assert seq.matte_paths == {} and seq.imu is not None and seq.calib_ref is not None and seq.gt_pos is not None
     doc, out = _evaluate(data, model_dir, tmp_path, capsys)
     _check_rows(doc, out, {"imu", "imu_tsp"})
@@ -99,7 +99,7 @@ def test_imu_and_vicon_only(tiny_dataset, model_dir, tmp_path, capsys):
 
 def test_video_and_vicon_only(tiny_dataset, model_dir, tmp_path, capsys):
     data = _copy(tiny_dataset, tmp_path / "d", ".sensors", "calib_imu")
-    seq = load_sequence(data, "S1", "walking2", align="auto", clean=True)
+    seq = load_clean_sequence(data, "S1", "walking2", align="auto")
     assert seq.imu is None and seq.calib_ref is None and seq.calib_bone is None and len(seq.matte_paths) == 8
     doc, out = _evaluate(data, model_dir, tmp_path, capsys)
     _check_rows(doc, out, {"pvh", "pvh_tsp"})
@@ -112,7 +112,7 @@ def test_video_and_vicon_only(tiny_dataset, model_dir, tmp_path, capsys):
 
 def test_without_calibration_files_the_imu_calibrates_itself(tiny_dataset, model_dir, tmp_path, capsys):
     data = _copy(tiny_dataset, tmp_path / "d", "calib_imu")
-    seq = load_sequence(data, "S1", "walking2", align="auto", clean=True)
+    seq = load_clean_sequence(data, "S1", "walking2", align="auto")
     assert seq.imu is not None and seq.calib_ref is None and seq.calib_bone is None
     doc, out = _evaluate(data, model_dir, tmp_path, capsys)
     _check_rows(doc, out, set(ROWS))
@@ -123,7 +123,7 @@ def test_without_calibration_files_the_imu_calibrates_itself(tiny_dataset, model
     assert list(res) == list(TC_SENSORS) and all(0 <= v < 5.0 for v in res.values()), res
     # the self-calibration is right: root-relative IMU error of a few mm (the tiny set's calibration
     # files, made for a T-pose its motion does not hold, give ~35 mm)
-    assert doc["mpjpe_rel_mm"]["imu"]["mean"] < 15.0
+    assert doc["mpjpe_rel_mm"]["imu"]["mean"] < 5.0          # measured 2.5
     ref = estimate_sequence(seq, root="gt", calibration="pose")
     np.testing.assert_allclose(list(res.values()), ref.calib_residual_deg, atol=1e-3)
 

@@ -1,5 +1,7 @@
-"""PVH oracles: torch projection == Camera.project; hulls of analytically rendered
-spheres and boxes; monotonicity in the number of cameras; empty mattes; cache; mesh."""
+"""PVH oracles: CameraArray.pixel_index == the pixel of Camera.project; hulls of analytically rendered
+spheres and boxes; monotonicity in the number of cameras; empty mattes; cache; mesh.
+
+The analytic silhouettes and the rig are fixtures of tests/estimator/conftest.py."""
 from __future__ import annotations
 
 import warnings
@@ -9,62 +11,7 @@ import pytest
 import torch
 
 from totalcap.estimator import pvh as P
-from totalcap.sim.core.camera import Camera, look_at
-
-try:
-    from totalcap.sim.studio.rig import default_rig
-except ImportError:  # camera engineer's module not there: 8 cameras around a 4 x 6 m volume
-    default_rig = None
-
-
-def rig(width=480, height=270) -> list[Camera]:
-    if default_rig is not None:
-        return default_rig(width, height)
-    cams = []
-    for i in range(8):
-        a = 2 * np.pi * i / 8
-        eye = [5.5 * np.cos(a), 5.5 * np.sin(a), 2.3]
-        cams.append(look_at(f"cam{i + 1}", eye, [0, 0, 1], width, height, 340.0, k1=0.02))
-    return cams
-
-
-def pixel_rays(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """World origin (3,) and unit directions (H, W, 3) of every pixel centre, distortion undone."""
-    v, u = np.mgrid[0:cam.height, 0:cam.width].astype(float)
-    xd, yd = (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy
-    x, y = xd.copy(), yd.copy()
-    for _ in range(50):  # fixed point of x (1 + k1 r^2) = xd
-        d = 1 + cam.k1 * (x * x + y * y)
-        x, y = xd / d, yd / d
-    dirs = np.stack([x, y, np.ones_like(x)], -1) @ np.asarray(cam.R)  # camera -> world: R^T d
-    return cam.center, dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
-
-
-def render_sphere(cams, centre, radius) -> np.ndarray:
-    out = []
-    for c in cams:
-        o, d = pixel_rays(c)
-        oc = o - np.asarray(centre)
-        b = d @ oc
-        disc = b * b - (oc @ oc - radius ** 2)
-        out.append(((disc >= 0) & (-b + np.sqrt(np.maximum(disc, 0)) > 0)).astype(np.uint8) * 255)
-    return np.stack(out)
-
-
-def render_box(cams, lo, hi, R=np.eye(3), centre=np.zeros(3)) -> np.ndarray:
-    """Silhouettes of the box ``[lo, hi]`` (box frame) placed as ``x_world = R x_box + centre``."""
-    out = []
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    for c in cams:
-        o, d = pixel_rays(c)
-        o_b = R.T @ (o - centre)
-        d_b = d @ R
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1, t2 = (lo - o_b) / d_b, (hi - o_b) / d_b
-        tmin = np.nanmax(np.minimum(t1, t2), -1)
-        tmax = np.nanmin(np.maximum(t1, t2), -1)
-        out.append(((tmax >= tmin) & (tmax > 0)).astype(np.uint8) * 255)
-    return np.stack(out)
+from totalcap.sim.core.camera import look_at
 
 
 def hull_volume(mattes, cams, grid, **kw):
@@ -73,7 +20,23 @@ def hull_volume(mattes, cams, grid, **kw):
 
 
 # ---------------------------------------------------------------------------
-def test_torch_projection_equals_camera_project():
+def _pixel_index_reference(cam, pts):
+    """Oracle: the pixel containing ``Camera.project``'s (u, v), for world points ``(N, 3)``:
+    flat index ``(N,)`` (0 where unseen), ``seen (N,)``, and the distance (px) of (u, v) + 0.5
+    to the nearest pixel edge (where a rounding difference may pick the neighbour)."""
+    uv, z = cam.project(pts)
+    s = uv + 0.5
+    with np.errstate(invalid="ignore"):
+        seen = (z > 0) & (s[:, 0] >= 0) & (s[:, 0] < cam.width) & (s[:, 1] >= 0) & (s[:, 1] < cam.height)
+    cell = np.floor(np.where(seen[:, None], s, 0.0))
+    idx = np.where(seen, cell[:, 1] * cam.width + cell[:, 0], 0).astype(np.int64)
+    edge = np.where(seen, np.abs(s - np.round(s)).min(-1), np.inf)
+    border = np.minimum(np.abs(s[:, 0]), np.abs(s[:, 0] - cam.width))
+    border = np.minimum(border, np.minimum(np.abs(s[:, 1]), np.abs(s[:, 1] - cam.height)))
+    return idx, seen, np.minimum(edge, np.where(np.isnan(border), np.inf, border))
+
+
+def test_pixel_index_equals_camera_project(rig):
     rng = np.random.default_rng(0)
     cams = [look_at("a", [4, 1, 2], [0, 0, 1], 640, 480, 500.0, k1=0.08),
             look_at("b", [-3, -4, 2.5], [0.2, 0.1, 0.8], 320, 240, 300.0, k1=-0.05)]
@@ -81,34 +44,38 @@ def test_torch_projection_equals_camera_project():
     from dataclasses import replace  # fy != fx, principal point off centre
     cams = [replace(c, fy=c.fy * 1.01, cx=c.cx + 3.3, cy=c.cy - 2.1) for c in cams]
     cams = [c.scaled(320, 240) for c in cams]
-    pts = rng.uniform([-6, -6, -1], [6, 6, 4], (2, 500, 3))
-    arr = P.CameraArray(cams, dtype=torch.float64)
-    uv, z = arr.project(torch.from_numpy(pts))
-    for i, c in enumerate(cams):
-        uv_ref, z_ref = c.project(pts)
-        np.testing.assert_allclose(z[:, i].numpy(), z_ref, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(np.isnan(uv[:, i].numpy()), np.isnan(uv_ref))
-        assert np.isnan(uv_ref).any() and (~np.isnan(uv_ref)).any()  # both cases exercised
-        np.testing.assert_allclose(uv[:, i].numpy(), uv_ref, rtol=1e-12, atol=1e-9)
-    # float32 is what pvh uses: within 0.01 px for points that land near the image
-    uv32, _ = P.CameraArray(cams).project(torch.from_numpy(pts).float())
-    ok = np.all(np.abs(uv.numpy() - 160) < 400, axis=-1)
-    assert ok.sum() > 100
-    assert np.abs(uv32.numpy()[ok] - uv.numpy()[ok]).max() < 1e-2
+    pts = rng.uniform([-6, -6, -1], [6, 6, 4], (2, 2000, 3))     # many behind or outside a camera
+    for dtype, margin in ((torch.float64, 1e-9), (torch.float32, 1e-2)):
+        arr = P.CameraArray(cams, dtype=dtype)
+        pc = torch.einsum("cij,bnj->bcin", arr.R, torch.from_numpy(pts).to(dtype)) + arr.t[None, :, :, None]
+        idx, seen = arr.pixel_index(pc)
+        assert idx.shape == seen.shape == (2, len(cams), pts.shape[1]) and idx.dtype == torch.long
+        for b in range(2):
+            for i, c in enumerate(cams):
+                ref, ref_seen, edge = _pixel_index_reference(c, pts[b])
+                _, z = c.project(pts[b])
+                assert (z <= 0).any() and (ref_seen).any() and (~ref_seen & (z > 0)).any()  # all cases
+                clear = edge > margin     # float rounding may pick the neighbour within `margin` px
+                assert clear.mean() > 0.95
+                np.testing.assert_array_equal(seen[b, i].numpy()[clear], ref_seen[clear])
+                np.testing.assert_array_equal(idx[b, i].numpy()[clear], ref[clear])
+        # a slice of the cameras: the same result for those cameras
+        sub, sub_seen = arr.pixel_index(pc[:, 1:3], cam=slice(1, 3))
+        assert torch.equal(sub, idx[:, 1:3]) and torch.equal(sub_seen, seen[:, 1:3])
 
 
-def test_sphere_volume_within_5_percent_on_1cm_grid():
+def test_sphere_volume_within_2_percent_on_1cm_grid(rig, render_sphere):
     cams = rig()
     centre, r = np.array([0.3, -0.2, 1.1]), 0.3
     mattes = render_sphere(cams, centre, r)
     grid = P.Grid(centre + 0.02, 0.8, 80)  # 1 cm voxels, off-centre on purpose
     v, _ = hull_volume(mattes, cams, grid)
     true = 4 / 3 * np.pi * r ** 3
-    assert abs(v / true - 1) < 0.05, v / true
+    assert abs(v / true - 1) < 0.02, v / true        # measured 1.0 %
     assert v >= 0.97 * true  # a visual hull contains the object (up to pixel quantisation)
 
 
-def test_box_volume_within_5_percent_and_rotated_box_contained():
+def test_box_volume_within_5_percent_and_rotated_box_contained(rig, render_box):
     cams = rig()
     lo, hi = np.array([-0.15, -0.1, -0.3]), np.array([0.15, 0.1, 0.3])
     centre = np.array([0.0, 0.0, 0.9])  # at the aim point, so the rig looks along the faces
@@ -130,7 +97,7 @@ def test_box_volume_within_5_percent_and_rotated_box_contained():
     assert 1.0 < v / true < 1.5
 
 
-def test_fewer_cameras_never_shrink_the_hull_and_grow_it():
+def test_fewer_cameras_never_shrink_the_hull_and_grow_it(rig, render_sphere):
     cams = rig()
     centre, r = np.array([0.0, 0.3, 1.0]), 0.35
     mattes = torch.from_numpy(render_sphere(cams, centre, r))[None]
@@ -152,7 +119,7 @@ def test_fewer_cameras_never_shrink_the_hull_and_grow_it():
         assert torch.all(sub >= fk - 1e-6)
 
 
-def test_drop_worst_survives_a_hole_in_one_matte():
+def test_drop_worst_survives_a_hole_in_one_matte(rig, render_sphere):
     cams = rig()
     centre, r = np.array([0.0, 0.0, 1.0]), 0.3
     m = render_sphere(cams, centre, r)
@@ -163,10 +130,10 @@ def test_drop_worst_survives_a_hole_in_one_matte():
     v0, _ = hull_volume(m, cams, grid, cfg=P.PVHConfig(footprint=False))
     v1, _ = hull_volume(m, cams, grid, cfg=P.PVHConfig(drop_worst=1, footprint=False))  # 2 cm voxels: centres
     assert v0 < 0.05 * true
-    assert abs(v1 / true - 1) < 0.15
+    assert abs(v1 / true - 1) < 0.045                # measured 2.2 %
 
 
-def test_empty_matte_is_reported_and_abstains():
+def test_empty_matte_is_reported_and_abstains(rig, render_sphere):
     cams = rig()
     centre, r = np.array([0.0, 0.0, 1.0]), 0.3
     m = render_sphere(cams, centre, r)
@@ -187,7 +154,7 @@ def test_empty_matte_is_reported_and_abstains():
     assert float(vol.sum()) == 0.0
 
 
-def test_out_of_view_voxels_abstain_and_min_views():
+def test_out_of_view_voxels_abstain_and_min_views(rig, render_sphere):
     cams = rig()
     # a grid far outside the studio: no camera sees it -> 0, whatever the mattes
     far = P.Grid([0.0, 0.0, 30.0], 1.0, 10)  # high above the cameras' view
@@ -201,7 +168,7 @@ def test_out_of_view_voxels_abstain_and_min_views():
     torch.testing.assert_close(P.pvh(m.float() / 255, cams, near), P.pvh(m, cams, near))
 
 
-def test_batched_grids_and_supersample_and_chunking():
+def test_batched_grids_and_supersample_and_chunking(rig, render_sphere):
     cams = rig()
     ms, grids = [], []
     for c in ([0.2, 0.1, 1.0], [-0.5, 0.4, 0.9]):
@@ -215,14 +182,14 @@ def test_batched_grids_and_supersample_and_chunking():
     assert abs(float(batch[0].sum()) - float(batch[1].sum())) < 0.05 * float(batch[0].sum())
     ss = P.pvh(torch.from_numpy(ms[0])[None], cams, grids[0], P.PVHConfig(supersample=3, footprint=False))
     true_vox = 4 / 3 * np.pi * 0.3 ** 3 / 0.05 ** 3
-    assert abs(float(ss.sum()) / true_vox - 1) < 0.06  # mean occupancy = fraction of voxel inside
+    assert abs(float(ss.sum()) / true_vox - 1) < 0.02  # mean occupancy = fraction of voxel inside (measured 1.0 %)
     # resolution mismatch is handled by scaling the cameras
     half = [c.scaled(960, 540) for c in cams]
     torch.testing.assert_close(P.pvh(torch.from_numpy(ms[0])[None], half, grids[0]),
                                P.pvh(torch.from_numpy(ms[0])[None], cams, grids[0]))
 
 
-def test_place_grids_centroid_and_capture_region():
+def test_place_grids_centroid_and_capture_region(rig, render_sphere):
     cams = rig()
     region = P.capture_region(cams, voxel=0.1)
     lo = np.asarray(region.center) - np.asarray(region.size) / 2
@@ -279,9 +246,9 @@ def test_cache_round_trip(tmp_path):
     assert list(tmp_path.glob("*.tmp*")) == []
 
 
-def _sphere_dataset(root, cams, centres, radius):
+def _sphere_dataset(root, cams, centres, radius, render_sphere):
     """A TotalCapture-layout folder with matte videos of a ball (via the project's writers)."""
-    from totalcap.sim.core.camera import write_calibration
+    from totalcap.sim.formats.calibration import write_calibration
     from totalcap.sim.formats.mattes import MatteWriter
 
     write_calibration(root / "calibration.cal", cams)
@@ -294,15 +261,14 @@ def _sphere_dataset(root, cams, centres, radius):
                 w.write(f[k])
 
 
-def test_cli_pvh_writes_volume_and_mesh(tmp_path, capsys):
-    pytest.importorskip("totalcap.sim.formats.totalcapture")
+def test_cli_pvh_writes_volume_and_mesh(rig, render_sphere, tmp_path, capsys):
     import trimesh
 
     from totalcap.cli import main
 
     cams = rig(240, 136)
     centre, r = np.array([0.4, -0.3, 1.0]), 0.35
-    _sphere_dataset(tmp_path, cams, [centre + [0.5, 0, 0], centre], r)
+    _sphere_dataset(tmp_path, cams, [centre + [0.5, 0, 0], centre], r, render_sphere)
     out = tmp_path / "out" / "f1.npz"
     rc = main(["pvh", "--data", str(tmp_path), "--subject", "S1", "--seq", "walking2", "--frame", "1",
                "--out", str(out), "--voxel", "0.02", "--size", "1.2"])
@@ -311,7 +277,7 @@ def test_cli_pvh_writes_volume_and_mesh(tmp_path, capsys):
     assert z["volume"].shape == (60, 60, 60) and z["volume"].dtype == np.uint8
     np.testing.assert_allclose(z["center"], centre, atol=0.03)  # placed on frame 1, not frame 0
     v = float((z["volume"] >= 128).sum()) * 0.02 ** 3
-    assert abs(v / (4 / 3 * np.pi * r ** 3) - 1) < 0.08  # 2 cm voxels, 136-row images
+    assert abs(v / (4 / 3 * np.pi * r ** 3) - 1) < 0.03  # 2 cm voxels, 136-row images (measured 1.5 %)
     mesh = trimesh.load(out.with_suffix(".ply"), process=False)
     assert abs(mesh.volume - v) < 1e-6  # closed and outward (edge-touching voxels may be non-manifold)
     # user mistakes: a clean message, exit status 2, no traceback
@@ -323,7 +289,7 @@ def test_cli_pvh_writes_volume_and_mesh(tmp_path, capsys):
     assert "fewer frames" in err and "cam99" in err
 
 
-def test_footprint_keeps_thin_limbs_and_is_a_no_op_at_1cm():
+def test_footprint_keeps_thin_limbs_and_is_a_no_op_at_1cm(rig, render_box):
     cams = rig()
     centre = np.array([0.2, 0.1, 1.0])
     lo, hi = np.array([-0.02, -0.02, -0.5]), np.array([0.02, 0.02, 0.5])  # a 4 cm rod, 1 m tall

@@ -14,8 +14,6 @@ import torch
 from totalcap.estimator import pvh as P
 from totalcap.estimator import volumetric as V
 from totalcap.sim.core.topology import TC_JOINTS
-from tests.estimator.test_pvh import render_sphere, rig
-
 
 
 def blob_volume(points: torch.Tensor, n: int, sigma: float = 0.04, amp=None) -> torch.Tensor:
@@ -142,7 +140,7 @@ class _CentreNet(V.VolumetricPoseNet):
         return centroid(vol)[:, None, :].expand(-1, self.config["n_joints"], 3)
 
 
-def test_visual_estimator_maps_back_to_world_and_tracks():
+def test_visual_estimator_maps_back_to_world_and_tracks(rig, render_sphere):
     cams = rig()
     net = _CentreNet(30, n_joints=21, width=2, hidden=2)
     est = V.VisualEstimator(net, cams, size=2.4)
@@ -162,7 +160,7 @@ def test_visual_estimator_maps_back_to_world_and_tracks():
         assert np.isnan(est.step(np.zeros((8, 270, 480), np.uint8))).all()
 
 
-def test_sequence_volumes_and_build_samples_through_the_reader_with_cache(tmp_path, monkeypatch):
+def test_sequence_volumes_and_build_samples_through_the_reader_with_cache(rig, render_sphere, tmp_path, monkeypatch):
     cams = rig()
     T = 5
     centres = np.stack([[0.1 * t, -0.05 * t, 1.0] for t in range(T)])

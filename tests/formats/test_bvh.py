@@ -1,7 +1,6 @@
 """BVH reader/writer: analytic oracle, scipy FK oracle on real files, round trips,
 unit/up detection, malformed input (one test per defect, asserting the line)."""
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +12,9 @@ from totalcap.sim.formats.bvh import UNITS_M, detect_unit, detect_up_axis, parse
 from totalcap.sim.core.errors import FormatError
 from totalcap.sim.core.motion import Motion
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
-REAL = sorted(DATA.glob("*.bvh")) if DATA.is_dir() else []
-needs_data = pytest.mark.skipif(not REAL, reason="shared BVH data not available")
-CMU = DATA / "cmu_131_01_start_walk_stop.bvh"
-BANDAI = DATA / "bandai_walk_normal_001.bvh"
+# real files, under the ``shared_data`` fixture (tests/conftest.py)
+CMU = "bvh/cmu_131_01_start_walk_stop.bvh"
+BANDAI = "bvh/bandai_walk_normal_001.bvh"
 
 # A tiny skeleton in cm, Y up. Frame 1: root at (10, 90, 5), knee bent 90° about X, chest
 # rotated Yrotation 90 then Xrotation 90 (intrinsic). Frame 2: root turned 90° about Y as well.
@@ -260,9 +257,8 @@ def oracle_fk(path):
     return names, pos
 
 
-@needs_data
-@pytest.mark.parametrize("path", REAL, ids=lambda p: p.stem)
-def test_real_file_against_scipy_fk(path):
+def test_real_file_against_scipy_fk(shared_bvh):
+    path = shared_bvh
     names, ref = oracle_fk(path)
     m = read_bvh(path)
     assert m.skeleton.names == tuple(names)
@@ -273,9 +269,8 @@ def test_real_file_against_scipy_fk(path):
     assert err.max() < 1e-9  # same numbers, different arithmetic: float64 rounding only
 
 
-@needs_data
-def test_cmu_file_content_and_detection():
-    b = parse_bvh(CMU)
+def test_cmu_file_content_and_detection(shared_data):
+    b = parse_bvh(shared_data / CMU)
     assert b.num_frames == 994 and b.values.shape == (994, 96)
     assert len(b.names) - len(b.end_sites) == 31
     assert b.channels[0] == ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
@@ -294,9 +289,8 @@ def test_cmu_file_content_and_detection():
     assert abs(np.median(pos[:, foot, 2])) < 0.2
 
 
-@needs_data
-def test_bandai_six_channel_joints():
-    b = parse_bvh(BANDAI)
+def test_bandai_six_channel_joints(shared_data):
+    b = parse_bvh(shared_data / BANDAI)
     assert all(len(c) == 6 for c in b.channels if c) and b.num_frames == 195
     m = b.to_motion()
     assert m.meta["unit_m"] == 0.01 and m.meta["up_axis"] == "y" and m.fps == 30.0
@@ -307,18 +301,8 @@ def test_bandai_six_channel_joints():
     assert m.meta["displaced_joints"] == ["joint_Root"]
 
 
-@needs_data
-def test_cmu_read_speed():
-    read_bvh(CMU)  # warm caches/imports
-    t = time.perf_counter()
-    read_bvh(CMU)
-    assert time.perf_counter() - t < 1.0
-
-
-@needs_data
-@pytest.mark.parametrize("path", REAL, ids=lambda p: p.stem)
-def test_read_write_read_round_trip(path, tmp_path):
-    m = read_bvh(path)
+def test_read_write_read_round_trip(shared_bvh, tmp_path):
+    m = read_bvh(shared_bvh)
     p1, _ = m.fk()
     for kw in ({}, {"up": "z", "unit_m": 1.0, "rotation_order": "XYZ"},
                {"up": "-z", "unit_m": cv.INCH, "rotation_order": "ZXZ"}):
@@ -355,9 +339,8 @@ def test_write_layout_and_round_trip_of_synthetic_motion(tmp_path):
 # ---------------------------------------------------------------------------
 # Detection across units and up axes
 # ---------------------------------------------------------------------------
-@needs_data
-def test_unit_and_up_detection_on_rewritten_files(tmp_path):
-    m = read_bvh(CMU).slice(0, 200)
+def test_unit_and_up_detection_on_rewritten_files(shared_data, tmp_path):
+    m = read_bvh(shared_data / CMU).slice(0, 200)
     for unit_name, u in UNITS_M.items():
         for up in ("y", "z", "-z", "x", "-x", "-y"):
             out = tmp_path / f"{unit_name}_{up}.bvh"

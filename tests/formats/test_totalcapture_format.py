@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from totalcap.sim.core import conventions as cv
-from totalcap.sim.core.camera import look_at, write_calibration
+from totalcap.sim.core.camera import look_at
+from totalcap.sim.formats.calibration import write_calibration
 from totalcap.sim.core.errors import FormatError
 from totalcap.sim.formats import totalcapture as tc
 from totalcap.sim.formats.mattes import MatteReader, MatteWriter, read_matte_video, write_matte_video

@@ -1,9 +1,7 @@
-"""Tests of sim/formats/xsens.py: the real MT Manager exports in shared/data/imu (skipped when
-absent), the orientation convention checked against gravity, round trips through synthetic
+"""Tests of sim/formats/xsens.py: the real MT Manager exports in shared/data/imu (the
+``shared_data`` fixture: skipped, with the reason, when absent), the orientation convention checked against gravity, round trips through synthetic
 exports, and the error messages."""
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,19 +10,16 @@ from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.errors import FormatError
 from totalcap.sim.formats.xsens import read_xsens_export, rest_noise, still_segment
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "imu"
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared/data/imu not available")
 MAT_COLS = [f"Mat[{r}][{c}]" for c in (1, 2, 3) for r in (1, 2, 3)]  # MT Manager's column-major listing
 
 
-@needs_data
 @pytest.mark.parametrize("name, fps, n, has", [
     ("xsens_mtmanager_pelvis_100hz.txt", 100.0, 2493, ("quat", "acc")),
     ("xsens_mtmanager_tibia_r_100hz.txt", 100.0, 2505, ("quat", "acc")),
     ("xsens_quat_acc_gyr_mag_50hz.txt", 50.0, 953, ("quat", "acc", "gyro", "mag")),
 ])
-def test_real_exports_read(name, fps, n, has):
-    rec = read_xsens_export(DATA / name)
+def test_real_exports_read(shared_data, name, fps, n, has):
+    rec = read_xsens_export(shared_data / "imu" / name)
     assert rec.fps == fps and len(rec) == n
     for k in ("quat", "acc", "gyro", "mag"):
         assert (getattr(rec, k) is not None) == (k in has), k
@@ -37,13 +32,12 @@ def test_real_exports_read(name, fps, n, has):
     assert abs(g[2] - 9.81) < 0.1 and np.hypot(g[0], g[1]) < 0.2, g
 
 
-@needs_data
 @pytest.mark.parametrize("name", ["xsens_mtmanager_pelvis_100hz.txt", "xsens_mtmanager_tibia_r_100hz.txt"])
-def test_mat_is_sensor_to_global_not_its_transpose(name):
+def test_mat_is_sensor_to_global_not_its_transpose(shared_data, name):
     """Read Mat[r][c] straight from the file and test both readings against gravity, averaged over
     the whole walk (the mean acceleration of a walk is ~0, so the mean specific force is gravity;
     at rest alone the tibia's pose happens to map the sensor's x axis up under both readings)."""
-    lines = [ln for ln in (DATA / name).read_text().splitlines() if ln and not ln.startswith("//")]
+    lines = [ln for ln in (shared_data / "imu" / name).read_text().splitlines() if ln and not ln.startswith("//")]
     hdr = lines[0].split("\t")
     rows = [ln.split("\t") for ln in lines[1:]]
     M = np.array([[[float(r[hdr.index(f"Mat[{i}][{j}]")]) for j in (1, 2, 3)] for i in (1, 2, 3)] for r in rows])
@@ -52,13 +46,12 @@ def test_mat_is_sensor_to_global_not_its_transpose(name):
     up_T = np.einsum("nji,nj->ni", M, a).mean(0)
     assert abs(up[2] - 9.81) < 0.1 and np.hypot(up[0], up[1]) < 0.1, up
     assert np.linalg.norm(up_T - [0, 0, 9.81]) > 5.0, up_T
-    rec = read_xsens_export(DATA / name)
-    np.testing.assert_allclose(cv.quat_to_mat(rec.quat), M, atol=1e-5)
+    rec = read_xsens_export(shared_data / "imu" / name)
+    np.testing.assert_allclose(cv.quat_to_mat(rec.quat), M, atol=3e-6)      # measured 1.4e-6
 
 
-@needs_data
-def test_real_still_segment_statistics():
-    rec = read_xsens_export(DATA / "xsens_mtmanager_pelvis_100hz.txt")
+def test_real_still_segment_statistics(shared_data):
+    rec = read_xsens_export(shared_data / "imu" / "xsens_mtmanager_pelvis_100hz.txt")
     sl = still_segment(rec, 1.0)
     st = rest_noise(rec.acc[sl])
     assert np.all((st["acc_std"] > 0.005) & (st["acc_std"] < 0.05))
@@ -86,7 +79,7 @@ def test_round_trip_quat_acc_gyr_mag(tmp_path):
     np.testing.assert_allclose(rec.acc, acc, atol=1e-6)
     np.testing.assert_allclose(rec.gyro, gyr, atol=1e-6)
     np.testing.assert_allclose(rec.mag, mag, atol=1e-6)
-    assert cv.quat_angle(rec.quat, q).max() < 1e-5
+    assert cv.quat_angle(rec.quat, q).max() < 3e-6         # measured 1.6e-6 (6 decimals in the file)
     np.testing.assert_array_equal(rec.counter, 65530 + np.arange(N))     # unwrapped past 65535
     np.testing.assert_allclose(rec.time, np.arange(N) / 60.0)
 
@@ -98,7 +91,7 @@ def test_mat_columns_give_the_quaternion(tmp_path):
     cols = ["PacketCounter", "Acc_X", "Acc_Y", "Acc_Z"] + MAT_COLS
     rows = [[i, 0.0, 0.0, 9.81] + [float(R[i, int(c[4]) - 1, int(c[7]) - 1]) for c in MAT_COLS] for i in range(20)]
     rec = read_xsens_export(_export(tmp_path / "m.txt", cols, rows))
-    assert cv.quat_angle(rec.quat, q).max() < 1e-5
+    assert cv.quat_angle(rec.quat, q).max() < 1.5e-6       # measured 7.5e-7 (6 decimals in the file)
     assert rec.gyro is None and rec.mag is None
 
 

@@ -149,7 +149,7 @@ def test_iou_against_known_silhouettes(scene, tmp_path, background):
     assert j.min() >= 0.9, j
     # the cast shadow is not foreground
     sh = scene["shadows"]
-    assert (mattes >= 128)[sh].mean() < 0.05
+    assert (mattes >= 128)[sh].mean() < 6e-4                      # measured 2.9e-4
 
 
 def test_frame_range_background_and_empty_frames(tmp_path):
@@ -180,7 +180,7 @@ def test_shadow_is_suppressed_not_foreground():
     model = BackgroundModel.from_frames([plate])
     ev = foreground_evidence(frames[10], model)
     assert ev["shadow"][shadows[10]].mean() > 0.8
-    assert (ev["evidence"][shadows[10]] >= 1).mean() < 0.02
+    assert (ev["evidence"][shadows[10]] >= 1).mean() < 0.006      # measured 0.0028
     assert (ev["evidence"][sils[10]] >= 1).mean() > 0.9
     assert abs(ev["gain"] - 1.0) < 0.02
 

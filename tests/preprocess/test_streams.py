@@ -8,7 +8,6 @@ Glitches are then planted at known frames.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -138,7 +137,7 @@ def test_outliers_and_invalid_samples_detected_exactly_and_repaired(clean):
     for t, s in [(300, 6), (400, 7), (401, 7), (250, 9), (650, 10), (651, 10), (652, 10)]:
         assert np.degrees(cv.quat_angle(r.quat[t, s], truth_q[t, s])) < 2.0
     for t, s in [(200, 5), (610, 2), (611, 2), (700, 11)]:
-        assert np.linalg.norm(r.acc[t, s] - truth_a[t, s]) < 1.5
+        assert np.linalg.norm(r.acc[t, s] - truth_a[t, s]) < 0.5      # measured 0.24
     assert np.linalg.norm(r.gyro[500, 8] - truth_g[500, 8]) < 0.5
     assert np.array_equal(r.quat[800:, 12], q[800:, 12])          # the reset is left alone
     # everything not flagged is bit-identical
@@ -237,17 +236,12 @@ def test_params_change_the_verdict(clean):
     assert r.report.outliers == {"L_LowArm": [(200, "acc")]}
 
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "imu"
-
-
 @pytest.mark.parametrize("name", ["xsens_mtmanager_tibia_r_100hz.txt", "xsens_quat_acc_gyr_mag_50hz.txt"])
-def test_real_xsens_recording_is_clean_then_planted_glitches_are_found(name):
+def test_real_xsens_recording_is_clean_then_planted_glitches_are_found(shared_data, name):
     """A real MT Manager recording (a tibia during gait; a hand-held sensor) has nothing to
     report; the same recording with a planted knock and a one-frame orientation jump has
     exactly those."""
-    path = DATA / name
-    if not path.is_file():
-        pytest.skip("shared real data not available")
+    path = shared_data / "imu" / name
     from totalcap.sim.formats.xsens import read_xsens_export
 
     rec = read_xsens_export(path)
@@ -261,8 +255,8 @@ def test_real_xsens_recording_is_clean_then_planted_glitches_are_found(name):
     q2[700, 0] = cv.quat_mul(q2[700, 0], cv.axis_angle_to_quat(np.array([1.0, 0, 0]), np.radians(45)))
     r = clean_imu(q2, a2, g, names=("imu",), params=p)
     assert r.report.outliers == {"imu": [(400, "acc"), (700, "quat")]} and r.report.issues()[0].startswith("imu:")
-    assert np.degrees(cv.quat_angle(r.quat[700, 0], q[700, 0])) < 3.0
-    assert np.linalg.norm(r.acc[400, 0] - a[400, 0]) < 5.0
+    assert np.degrees(cv.quat_angle(r.quat[700, 0], q[700, 0])) < 0.3     # measured 0.14
+    assert np.linalg.norm(r.acc[400, 0] - a[400, 0]) < 0.5                # measured 0.26
 
 
 def test_absent_channel_is_not_a_lost_sample(clean):

@@ -12,8 +12,7 @@ import pytest
 
 import totalcap.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from totalcap.sim.core import conventions as cv
-from totalcap.sim.formats.bvh import write_bvh
-from totalcap.sim.core.camera import read_calibration
+from totalcap.sim.formats.calibration import read_calibration
 from totalcap.sim.formats import totalcapture as tc
 from totalcap.sim.studio.generate import (
     GenerateConfig,
@@ -24,39 +23,15 @@ from totalcap.sim.studio.generate import (
     subject_shape,
 )
 from totalcap.sim.studio.generate import _load_motion  # the generator's own motion preparation (deterministic)
-from totalcap.sim.core.motion import Motion
-from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS, default_skeleton
+from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS
 
 RES = (96, 54)
 
 
-def _wave_bvh(path: Path, frames: int = 40, walk: float = 0.0) -> Path:
-    """A BVH of the default skeleton: a T-pose hold, then arms waving, knees bending, and the
-    root moving ``walk`` m along +X."""
-    sk = default_skeleton(1.75)
-    t = np.arange(frames) / 60.0
-    q = np.tile([1.0, 0, 0, 0], (frames, sk.num_joints, 1))
-    ramp = np.clip((t - 0.1) / 0.3, 0, 1)
-    for name, axis, amp, f in (("LeftArm", (1, 0, 0), 0.8, 1.3), ("RightArm", (1, 0, 0), -0.6, 0.9),
-                               ("LeftForeArm", (0, 0, 1), 0.7, 1.7), ("RightUpLeg", (0, 1, 0), -0.5, 1.1),
-                               ("RightLeg", (0, 1, 0), 0.6, 1.1), ("Spine1", (0, 0, 1), 0.3, 0.7),
-                               ("Neck", (0, 1, 0), 0.2, 2.0)):
-        q[:, sk.index(name)] = cv.axis_angle_to_quat(np.tile(axis, (frames, 1)), ramp * amp * np.sin(2 * np.pi * f * t))
-    root = np.tile(sk.offsets[0], (frames, 1))
-    root[:, 0] += walk * t / max(t[-1], 1e-9)
-    write_bvh(path, Motion(sk, root, q, 60.0, path.stem))
-    return path
-
-
-def _hashes(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 @pytest.fixture(scope="module")
-def clean_dataset(tmp_path_factory):
+def clean_dataset(wave_bvh, tmp_path_factory):
     d = tmp_path_factory.mktemp("clean")
-    bvh = _wave_bvh(d / "motions" / "wave_gesture.bvh", 24, walk=0.3)
+    bvh = wave_bvh(d / "motions" / "wave_gesture.bvh", 24, walk=0.3)
     cfg = GenerateConfig(motions=(str(bvh),), out=str(d / "out"), subjects=1, resolution=RES,
                          imu_noise="none", matte_noise="none", seed=7)
     generate(cfg, progress=False)
@@ -90,7 +65,7 @@ def test_imu_calibration_gives_back_the_bone_rotations(clean_dataset):
     q_bone = cv.quat_mul(cv.quat_mul(s.calib_ref[None], s.imu.quat), cv.quat_conj(s.calib_bone)[None])
     assert np.max(cv.quat_angle(q_bone, s.gt_ori[:, bones])) < 1e-5
     # accelerometer at rest in the T-pose hold: gravity, |a| = 9.81
-    np.testing.assert_allclose(np.linalg.norm(s.imu.acc[2], axis=-1), cv.GRAVITY, atol=0.05)
+    np.testing.assert_allclose(np.linalg.norm(s.imu.acc[2], axis=-1), cv.GRAVITY, atol=1e-8)   # measured 4.4e-9
 
 
 def test_mattes_cover_the_projected_joints(clean_dataset):
@@ -115,13 +90,13 @@ def test_mattes_cover_the_projected_joints(clean_dataset):
     assert hits > 24 * 3 * 4
 
 
-def test_manifest_records_everything(clean_dataset):
+def test_manifest_records_everything(file_hashes, clean_dataset):
     out = Path(clean_dataset.out)
     man = json.loads((out / "manifest.json").read_text())
     assert man["gt_ori_quat_order"] == "xyzw" and man["seed"] == 7 and man["config"]["imu_noise"] == "none"
     for rel, h in man["files"].items():
         assert hashlib.sha256((out / rel).read_bytes()).hexdigest() == h, rel
-    assert set(man["files"]) == {k for k in _hashes(out) if k != "manifest.json"}
+    assert set(man["files"]) == {k for k in file_hashes(out) if k != "manifest.json"}
     sub = man["subjects"]["S1"]
     assert sub["bone_lengths_m"]["LeftForeArm"] > 0.2 and set(sub["imu_mounts"]) == set(TC_SENSORS)
     rec = man["shards"]["S1/acting1"]
@@ -131,12 +106,12 @@ def test_manifest_records_everything(clean_dataset):
         assert k in man["versions"]
 
 
-def test_same_seed_same_bytes_resume_and_interrupt(tmp_path):
-    bvh = _wave_bvh(tmp_path / "m" / "walk_slow.bvh", 12, walk=0.5)
+def test_same_seed_same_bytes_resume_and_interrupt(wave_bvh, file_hashes, tmp_path):
+    bvh = wave_bvh(tmp_path / "m" / "walk_slow.bvh", 12, walk=0.5)
     base = GenerateConfig(motions=(str(tmp_path / "m"),), subjects=2, resolution=RES, seed=3, max_frames=6)
     a, b = replace(base, out=str(tmp_path / "a")), replace(base, out=str(tmp_path / "b"))
     generate(a, progress=False)
-    ha = _hashes(Path(a.out))
+    ha = file_hashes(Path(a.out))
     assert "S2/walking1/TC_S2_walking1_cam8_matte.mkv" in ha and len(ha) == 2 + 2 * 16
     # an interrupted shard leaves nothing: no final folder, no temporary one
     shards, _ = plan_shards(b)
@@ -149,7 +124,7 @@ def test_same_seed_same_bytes_resume_and_interrupt(tmp_path):
         run_shard(b, shards[0], progress=boom)
     assert list(Path(b.out).rglob("*")) == [Path(b.out) / "S1"]
     generate(b, progress=False)
-    assert _hashes(Path(b.out)) == ha          # same command + seed -> identical bytes, manifest included
+    assert file_hashes(Path(b.out)) == ha          # same command + seed -> identical bytes, manifest included
     # resume: finished shards are not regenerated
     mtimes = {p: p.stat().st_mtime_ns for p in Path(a.out).rglob("*.mkv")}
     generate(a, progress=False)
@@ -157,7 +132,7 @@ def test_same_seed_same_bytes_resume_and_interrupt(tmp_path):
     # another seed gives other noise
     c = replace(base, out=str(tmp_path / "c"), seed=4)
     run_shard(c, plan_shards(c)[0][0])
-    hc = _hashes(Path(c.out))
+    hc = file_hashes(Path(c.out))
     assert hc["S1/walking1/walking1_Xsens_AuxFields.sensors"] != ha["S1/walking1/walking1_Xsens_AuxFields.sensors"]
     # a different configuration in the same folder is refused
     from totalcap.sim.core.errors import UserError
@@ -166,9 +141,29 @@ def test_same_seed_same_bytes_resume_and_interrupt(tmp_path):
         generate(replace(a, imu_noise="harsh"), progress=False)
 
 
-def test_bad_bvh_is_reported_and_skipped(tmp_path):
+def test_resume_redoes_a_shard_whose_record_is_corrupt(wave_bvh, file_hashes, tmp_path):
+    """A finished shard whose shard.json is truncated, not UTF-8 or not an object is redone on
+    resume (a warning naming the file), giving the same bytes; the other shard is kept."""
+    wave_bvh(tmp_path / "m" / "walk_slow.bvh", 12, walk=0.5)
+    cfg = GenerateConfig(motions=(str(tmp_path / "m"),), out=str(tmp_path / "o"), subjects=2, resolution=RES,
+                         seed=3, max_frames=4)
+    generate(cfg, progress=False)
+    ref = file_hashes(Path(cfg.out))
+    rec = Path(cfg.out) / "S1" / "walking1" / "shard.json"
+    kept = Path(cfg.out) / "S2" / "walking1" / "TC_S2_walking1_cam1_matte.mkv"
+    for bad in (rec.read_bytes()[:40], b"\xff\xfe{", b"[1, 2]"):
+        rec.write_bytes(bad)
+        mtime = kept.stat().st_mtime_ns
+        msgs = []
+        generate(cfg, progress=False, log=msgs.append)
+        assert [m for m in msgs if str(rec) in m and "redoing shard S1/walking1" in m], msgs
+        assert file_hashes(Path(cfg.out)) == ref                 # redone: the same bytes, manifest included
+        assert kept.stat().st_mtime_ns == mtime                  # the finished shard is not regenerated
+
+
+def test_bad_bvh_is_reported_and_skipped(wave_bvh, tmp_path):
     m = tmp_path / "m"
-    _wave_bvh(m / "a_walk.bvh", 6)
+    wave_bvh(m / "a_walk.bvh", 6)
     good = (m / "a_walk.bvh").read_text().splitlines()
     good[7] = good[7].replace("OFFSET", "OFFSET x")  # a bad number in a hierarchy line
     (m / "b_broken.bvh").write_text("\n".join(good) + "\n")
@@ -197,8 +192,8 @@ def test_sequence_names_and_subject_shapes():
     assert subject_shape(cfg, 8) != subject_shape(replace(cfg, seed=2), 8)      # random ones follow the seed
 
 
-def test_procedural_shards(tmp_path):
-    _wave_bvh(tmp_path / "m" / "walk.bvh", 6)
+def test_procedural_shards(wave_bvh, tmp_path):
+    wave_bvh(tmp_path / "m" / "walk.bvh", 6)
     cfg = GenerateConfig(motions=("procedural", str(tmp_path / "m")), out=str(tmp_path / "o"), subjects=2,
                          resolution=(64, 36), seconds=2.0, max_frames=6, imu_noise="none", matte_noise="none")
     shards, _ = plan_shards(cfg)
@@ -213,13 +208,11 @@ def test_procedural_shards(tmp_path):
     pos, _ = motion.fk()
     np.testing.assert_allclose(s.gt_pos, pos[:, [motion.skeleton.index(j) for j in TC_JOINTS]], atol=1e-6)
     # subject 2's skeleton, not subject 1's
-    np.testing.assert_allclose(s.gt_pos[0, 0, 2], subject_shape(cfg, 2).skeleton().offsets[0, 2], atol=0.02)
+    np.testing.assert_allclose(s.gt_pos[0, 0, 2], subject_shape(cfg, 2).skeleton().offsets[0, 2], atol=1e-9)  # measured 1e-10
 
 
-def test_real_bvh_files_are_planned(tmp_path):
-    data = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
-    if not data.is_dir():
-        pytest.skip("../shared/data absent")
+def test_real_bvh_files_are_planned(shared_data, tmp_path):
+    data = shared_data / "bvh"
     shards, skipped = plan_shards(GenerateConfig(motions=(str(data),), subjects=2))
     assert skipped == []
     seqs = {s.source.split("/")[-1]: s.seq for s in shards if s.subject == "S1"}
@@ -229,10 +222,10 @@ def test_real_bvh_files_are_planned(tmp_path):
     assert abs(next(s.frames for s in shards if s.seq == "walking2") - 497) <= 1
 
 
-def test_cli(tmp_path):
+def test_cli(wave_bvh, tmp_path):
     from totalcap.cli import main
 
-    bvh = _wave_bvh(tmp_path / "wave.bvh", 4)
+    bvh = wave_bvh(tmp_path / "wave.bvh", 4)
     rc = main(["generate", "--motions", str(bvh), "--out", str(tmp_path / "o"), "--subjects", "1",
                "--resolution", "64x36", "--max-frames", "3", "--no-progress", "--imu-noise", "harsh"])
     assert rc == 0 and (tmp_path / "o" / "S1" / "acting1" / "TC_S1_acting1_cam1_matte.mkv").is_file()
@@ -240,10 +233,10 @@ def test_cli(tmp_path):
 
 
 @pytest.mark.slow
-def test_workers_give_the_same_bytes(tmp_path):
-    _wave_bvh(tmp_path / "m" / "walk.bvh", 8)
-    _wave_bvh(tmp_path / "m" / "punch.bvh", 8)
+def test_workers_give_the_same_bytes(wave_bvh, file_hashes, tmp_path):
+    wave_bvh(tmp_path / "m" / "walk.bvh", 8)
+    wave_bvh(tmp_path / "m" / "punch.bvh", 8)
     base = GenerateConfig(motions=(str(tmp_path / "m"),), subjects=2, resolution=RES, seed=5)
     generate(replace(base, out=str(tmp_path / "one")), progress=False, workers=1)
     generate(replace(base, out=str(tmp_path / "two")), progress=True, workers=2)
-    assert _hashes(tmp_path / "one") == _hashes(tmp_path / "two")
+    assert file_hashes(tmp_path / "one") == file_hashes(tmp_path / "two")

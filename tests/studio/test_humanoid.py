@@ -23,6 +23,7 @@ from totalcap.sim.studio.humanoid import (
 )
 from totalcap.sim.studio.joint_limits import ball_range
 from totalcap.sim.studio.playback import geom_lowest_z
+from totalcap.sim.studio.rig import default_rig
 from totalcap.sim.core.skeleton import forward_kinematics
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS
 
@@ -249,10 +250,6 @@ def test_shipped_model_is_fresh():
     assert m.nbody == fresh.nbody and m.nsensor == fresh.nsensor and m.nsite == fresh.nsite
     np.testing.assert_allclose(m.body_pos, fresh.body_pos, atol=1e-6)
     np.testing.assert_allclose(m.body_mass, fresh.body_mass, rtol=1e-5)
-    try:
-        from totalcap.sim.studio.rig import default_rig
-    except ImportError:
-        return
     assert [m.camera(i).name for i in range(m.ncam)] == [c.name for c in default_rig()]
     h = default_humanoid()
     assert h.camera_names == tuple(c.name for c in default_rig()) and h.model.ncam == 8

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -29,7 +28,6 @@ from totalcap.sim.studio.imu import (
 )
 from totalcap.sim.core.topology import TC_SENSORS
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "imu"
 FPS = 60.0
 NONE = IMU_PRESETS["none"]
 
@@ -79,8 +77,8 @@ def test_rest_reads_gravity_along_up_axis_and_zero_rate():
         f = read_clean(rig, d)
         R = cv.quat_to_mat(f.quat)                       # heading 0: global = world
         up_in_sensor = np.swapaxes(R, -1, -2) @ np.array([0.0, 0.0, 1.0])
-        np.testing.assert_allclose(f.acc, GRAVITY * up_in_sensor, atol=1e-3)
-        np.testing.assert_allclose(np.einsum("si,si->s", f.acc, up_in_sensor), GRAVITY, atol=1e-3)
+        np.testing.assert_allclose(f.acc, GRAVITY * up_in_sensor, atol=1e-12)   # measured 5e-15
+        np.testing.assert_allclose(np.einsum("si,si->s", f.acc, up_in_sensor), GRAVITY, atol=1e-12)  # measured 5e-15
         np.testing.assert_allclose(f.gyro, 0.0, atol=1e-9)
 
 
@@ -135,9 +133,9 @@ def test_analytic_circle_with_spin_and_bob():
         np.testing.assert_allclose(g.acc, f.acc, atol=1e-12)
         np.testing.assert_allclose(g.gyro, f.gyro, atol=1e-12)
         assert cv.quat_angle(g.quat[0], f.quat[0]) < 1e-9
-    # central differences at 60 Hz: relative error ~ (w h)^2 / 12 ~ 1e-4, far inside 1 %
-    assert worst_a < 1e-2 and worst_g < 1e-2, (worst_a, worst_g)
-    assert worst_a < 2e-3, worst_a
+    # central differences at 60 Hz: relative error ~ (w h)^2 / 12 ~ 1e-4 (measured 5.1e-4 for the
+    # accelerations; the angular velocities are exact, measured 1.5e-14)
+    assert worst_a < 1e-3 and worst_g < 1e-12, (worst_a, worst_g)
 
 
 def _bone_errors(sim, rig, frames):
@@ -199,7 +197,7 @@ def test_calibration_xsens_bone_error_is_a_few_degrees():
     nominal = cv.mat_to_quat(ZUP_TO_YUP @ cv.quat_to_mat(np.stack([rig.model.site_quat[rig.site_ids[s]]
                                                                     for s in sim.sensors])))
     assert np.degrees(cv.quat_angle(q_ib, nominal)).mean() > 3.0
-    assert np.degrees(cv.quat_angle(q_ib, t_ib)).mean() < 4.0
+    assert np.degrees(cv.quat_angle(q_ib, t_ib)).mean() < 2.0      # measured 0.84
 
 
 def test_noise_at_rest_matches_datasheet_std():
@@ -224,7 +222,7 @@ def test_noise_at_rest_matches_datasheet_std():
         sm, _ = discrete_std(em.mag_noise_mgauss * 1e-3 / em.earth_field_gauss, 0, fps)
         for x, s in ((acc, sa), (gyro, sg), (mag, sm)):
             est = np.sqrt(np.mean((x - x.mean(0)) ** 2))
-            assert abs(est / s - 1) < 0.10, (fps, est, s)
+            assert abs(est / s - 1) < 0.011, (fps, est, s)      # measured 0.0055
         # the constant bias is there too (per-sensor means scatter by the bias std)
         gb = gyro.mean(0)
         assert 0.5 < np.std(gb) / math.radians(em.gyro_bias_dps) < 1.5
@@ -310,7 +308,7 @@ def test_magnetic_disturbance_is_worse_near_the_floor():
     dev = np.array(dev)
     assert dev[:, 0].max() > 0.02
     assert dev[:, 0].mean() > 10 * dev[:, 1].mean()
-    assert dev[:, 1].max() < 0.005
+    assert dev[:, 1].max() < 0.0025                # measured 0.0012
 
 
 def test_heading_drawn_per_sequence_and_calibration_ref_follows_it():
@@ -328,8 +326,7 @@ def test_heading_drawn_per_sequence_and_calibration_ref_follows_it():
     np.testing.assert_allclose(cv.quat_to_mat(q_ref[0]), ZUP_TO_YUP @ cv.rot_z(math.pi / 2).T, atol=1e-12)
 
 
-@pytest.mark.skipif(not DATA.is_dir(), reason="shared/data/imu not available")
-def test_rest_noise_comparable_to_real_xsens_recordings():
+def test_rest_noise_comparable_to_real_xsens_recordings(shared_data):
     from totalcap.sim.formats.xsens import read_xsens_export, rest_noise, still_segment
     em = IMU_PRESETS["xsens"]
     # (file, still window s, device model, factor): the OpenSense files are MTw Awinda exports
@@ -340,7 +337,7 @@ def test_rest_noise_comparable_to_real_xsens_recordings():
     for name, seconds, model, factor in (("xsens_mtmanager_pelvis_100hz.txt", 1.0, em, 2.0),
                                          ("xsens_mtmanager_tibia_r_100hz.txt", 1.0, em, 2.0),
                                          ("xsens_quat_acc_gyr_mag_50hz.txt", 0.5, mtx, 4.0)):
-        rec = read_xsens_export(DATA / name)
+        rec = read_xsens_export(shared_data / "imu" / name)
         sl = still_segment(rec, seconds)
         real = rest_noise(rec.acc[sl], None if rec.gyro is None else rec.gyro[sl])
         acc, gyro = simulate_rest(model, np.random.default_rng(0), rec.fps, int(8 * rec.fps))
@@ -357,12 +354,11 @@ def test_rest_noise_comparable_to_real_xsens_recordings():
 def test_on_the_humanoid_with_a_procedural_walk():
     """The real humanoid, playback and a procedural walk (T-pose hold first): the calibration formula
     gives back the skeleton's own FK bone rotations (an oracle independent of MuJoCo's body frames)."""
-    humanoid_mod = pytest.importorskip("totalcap.sim.studio.humanoid")
-    playback = pytest.importorskip("totalcap.sim.studio.playback")
-    walking = pytest.importorskip("totalcap.sim.studio.motions.walking")
+    from totalcap.sim.studio import humanoid as humanoid_mod, playback
+    from totalcap.sim.studio.motions.walking import walking
     from totalcap.sim.core.topology import SENSOR_BONE
     h = humanoid_mod.compile_humanoid()
-    mo = walking.walking(h.skeleton, np.random.default_rng(0), seconds=4.0)
+    mo = walking(h.skeleton, np.random.default_rng(0), seconds=4.0)
     _, G = mo.fk()
     for preset, limit in (("none", 1e-6), ("xsens", None)):
         sim = ImuSimulator(h, preset, np.random.default_rng(1))
@@ -464,7 +460,7 @@ def test_floor_disturbance_pulls_the_heading_of_low_sensors_only():
     b = cv.quat_rotate(c.quat, f.mag)             # the disturbed field in the global frame
     deflection = np.degrees(np.abs(np.arctan2(b[:, 1], b[:, 0])))
     assert deflection[foot] > 2.0, deflection
-    assert abs(err[foot] / deflection[foot] - 1) < 0.1, (err, deflection)
+    assert abs(err[foot] / deflection[foot] - 1) < 0.05, (err, deflection)   # measured 0.024
     assert err[head] < 0.1, err
 
 

@@ -150,7 +150,7 @@ def test_walking_looks_like_walking(height, seed):
     assert s["knee_ahead"] > 0.99
     assert s["skate_median"] < 1e-3 and s["skate_p95"] < 0.05 and s["skate_mean"] < 0.02, s
     assert 0.01 < s["bob"] < 0.08                                   # the pelvis rises and falls
-    assert s["speed"] == pytest.approx(m.meta["speed_mps"], rel=0.2)
+    assert s["speed"] == pytest.approx(m.meta["speed_mps"], rel=0.015)     # measured 0.7 %
 
 
 @pytest.mark.parametrize("height,seed", [(1.75, 0), (1.75, 1), (1.6, 3), (1.95, 2)])
@@ -196,7 +196,7 @@ def test_walking_parameters_are_obeyed():
     slow = walking(sk, np.random.default_rng(5), 12.0, speed=0.8, step_length=0.55, arm_swing=0.1, stops=False)
     fast = walking(sk, np.random.default_rng(5), 12.0, speed=1.5, step_length=0.7, arm_swing=0.45, stops=False)
     a, b = _walk_stats(slow), _walk_stats(fast)
-    assert a["speed"] == pytest.approx(0.8, rel=0.15) and b["speed"] == pytest.approx(1.5, rel=0.15)
+    assert a["speed"] == pytest.approx(0.8, rel=0.035) and b["speed"] == pytest.approx(1.5, rel=0.035)  # measured 1.7 %, 1.1 %
     assert np.ptp(a["hands"][a["walk"]]) < 0.6 * np.ptp(b["hands"][b["walk"]])
     assert len(slow.meta["bouts"]) == 1
     # the walker turns to stay near its area (radius 2 m by default; turns take room)
@@ -236,7 +236,7 @@ def test_freestyle_feet_planted():
     slide = np.linalg.norm(np.diff(c[np.arange(len(k)), k][:, :2], axis=0), axis=-1) * m.fps
     assert same.sum() > 0.3 * len(same)
     # (a fast pivot is capped at 2 m/s of root speed and may then slide briefly)
-    assert np.percentile(slide[same], 95) < 1e-6 and np.mean(slide[same] > 0.05) < 0.03
+    assert np.percentile(slide[same], 95) < 1e-6 and np.mean(slide[same] > 0.05) < 0.013   # measured 0.0065
 
 
 def test_acting_moves_the_arms_and_takes_steps():

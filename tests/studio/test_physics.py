@@ -19,20 +19,16 @@ from totalcap.sim.studio.physics import (
     PhysicsConfig,
     PhysicsPlayback,
     PhysicsTrackingError,
-    accelerometer_traces_at,
     clear_gliding_heels,
-    heel_strike_ratio,
-    heel_strike_ratios,
-    kinematic_strapdown,
     landing_windows,
     physics_report,
     plant_stance_feet,
     reference_floor_shift,
     reference_landings,
-    strapdown,
     touchdowns,
 )
 from totalcap.sim.studio.playback import foot_skate
+from heel_strike import accelerometer_traces_at, heel_strike_ratios, strapdown  # benchmarks/ (conftest)
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
 SENSORS = ("L_Foot", "L_LowLeg", "R_Foot", "R_LowLeg")
@@ -44,15 +40,6 @@ def _static_motion(h, seconds, root_z_offset=0.0):
     lq = np.tile([1.0, 0, 0, 0], (T, sk.num_joints, 1))
     root = np.tile(sk.offsets[0], (T, 1)) + [0, 0, root_z_offset]
     return Motion(sk, root, lq, 60.0, "stand")
-
-
-def _both_modes(motion, shape=None, rates=()):
-    """``(kin, phys)`` |acc| of :data:`SENSORS` ``(T, 4)`` m/s² on the humanoid of ``shape`` (default
-    the default shape), the physics summary and the playback (with ``rates``, its
-    :func:`accelerometer_traces_at` traces are ``pb.traces``)."""
-    traces, kin, phys, pb = accelerometer_traces_at(motion, SENSORS, rates, shape)
-    pb.traces = traces
-    return kin, phys, pb.log.summary(motion.fps, pb.cfg.fall_height_m), pb
 
 
 def _ratios(kin, phys, pb):
@@ -117,16 +104,6 @@ def test_backflip_fails_with_a_clear_message():
     assert "'backflip'" in str(e.value) and "frame" in str(e.value)
 
 
-@pytest.fixture(scope="module")
-def walk_run():
-    """4 s of steady procedural walking (one bout, from 2.5 s) in both modes."""
-    from totalcap.sim.studio.motions.walking import walking
-
-    h = compile_humanoid()
-    mo = walking(h.skeleton, np.random.default_rng(0), seconds=7.0, stops=False).slice(150, 390)
-    return _both_modes(mo, rates=(60, 120, 960))
-
-
 def test_walking_is_tracked_with_ground_contact(walk_run):
     _, _, rep, pb = walk_run
     assert rep["frames"] == 240
@@ -153,58 +130,6 @@ def test_walking_lands_cleanly(walk_run):
     assert rep["landings"] >= 4
 
 
-def test_procedural_landings_read_the_references_own_stop(walk_run):
-    """The procedural reference stops its heel at the floor itself (within a frame or two,
-    ``scripts/landing_kinematics.py``), so kinematic playback already sees its heel strikes and at
-    60 Hz (Delta v / Delta t over a frame in both modes) physics must read the same peaks: neither
-    miss the impact nor invent one (measured 1.00 foot, 0.92 shank)."""
-    kin, phys, _, pb = walk_run
-    foot, shank = _ratios(kin, phys, pb)
-    assert 0.9 < foot < 1.15 and 0.9 < shank < 1.15
-
-
-def test_heel_strikes_above_the_frame_rate(walk_run):
-    """At output rates above the frame rate (the strap-down output of the physics substeps'
-    readings, and of the spline through the kinematic frames) the floor's stop, a few ms long,
-    reads above the reference's, which the frames spread over 1/60 s; at 60 and 120 Hz both
-    playbacks read the same velocity change (measured 0.99 / 0.89 at 60 Hz, 1.00 / 0.88 at
-    120 Hz, 3.43 / 1.68 at 960 Hz; there 5.01 / 2.28 with 16 substeps a frame and 3.48 / 1.73
-    with 64: that figure depends on the timestep and the contact's stiffness, the 60 Hz one
-    does not)."""
-    kin, phys, _, pb = walk_run
-    tr = pb.traces
-    # at the frame rate the strap-down output of the substeps is the frames' own reading
-    i = np.round(tr[60.0].t * 60.0).astype(int)
-    np.testing.assert_allclose(tr[60.0].physics, phys[i], atol=1e-9)
-    assert len(i) == len(phys) - 2 and i[0] == 1                     # the first and last frame left out
-    r = {rate: _rate_ratios(tr[rate], pb) for rate in (60.0, 120.0, 960.0)}     # (foot, shank)
-    assert 0.9 < r[60.0][0] < 1.15 and 0.8 < r[60.0][1] < 1.15
-    assert 0.9 < r[120.0][0] < 1.2 and 0.8 < r[120.0][1] < 1.15
-    assert r[960.0][0] > 2.0 and r[960.0][1] > 1.3
-
-
-def test_procedural_heel_strike_ratio_does_not_depend_on_the_timestep(walk_run):
-    """The 60 Hz heel-strike ratio of the procedural walk is the velocity change over the frame,
-    the same in both playbacks whatever the timestep: with 16 substeps a frame (three times the
-    default timestep; the controller at the same 960 Hz) it moves by less than 0.05 (measured
-    1.00-1.01 / 0.92 at 16, 32, 48 and 64). (The mocap walks' ratios do depend on it at 16:
-    ``benchmarks/bench_physics.py --table --substeps 16``.)"""
-    from totalcap.sim.studio.motions.walking import walking
-
-    kin, phys, _, pb = walk_run
-    h = compile_humanoid()
-    mo = walking(h.skeleton, np.random.default_rng(0), seconds=7.0, stops=False).slice(150, 390)
-    assert (pb.substeps, pb.control_every) == (48, 3)
-    kin16, phys16, pb16 = accelerometer_traces_at(mo, SENSORS, (), cfg=PhysicsConfig(substeps=16))[1:]
-    assert (pb16.substeps, pb16.control_every) == (16, 1)
-    np.testing.assert_allclose(_ratios(kin16, phys16, pb16), _ratios(kin, phys, pb), atol=0.05)
-
-
-def _rate_ratios(trace, pb):
-    r = trace.heel_strike_ratios(pb.log, (0, 0, 1, 1), 60.0)
-    return float(np.nanmean(r[[0, 2]])), float(np.nanmean(r[[1, 3]]))
-
-
 def test_substep_accelerometers_and_strapdown_at_rest():
     """Standing still, every substep's accelerometer reads gravity, and the strap-down means of
     ``substeps`` of them are the frames' readings (the vectors, bit for bit up to rounding)."""
@@ -224,23 +149,6 @@ def test_substep_accelerometers_and_strapdown_at_rest():
         PhysicsPlayback(compile_humanoid(), _static_motion(h, 0.1)).substep_accelerometers(SENSORS)
     with pytest.raises(ValueError, match="must divide"):
         accelerometer_traces_at(_static_motion(h, 0.1), SENSORS, (100,))
-
-
-def test_kinematic_strapdown_analytic():
-    """A point bobbing z = A sin(ωt) sampled at 60 Hz: over [t0, t1] the strap-down output is the
-    velocity change over the interval, Aω (cos ωt1 − cos ωt0) / (t1 − t0), plus gravity (the spline
-    is within 0.1 % of the peak, 1 Hz motion); a point at rest reads gravity."""
-    A, w, fps = 0.05, 2 * np.pi * 1.0, 60.0
-    t = np.arange(121) / fps
-    pos = np.zeros((121, 2, 3))
-    pos[:, 0, 2] = A * np.sin(w * t)
-    pos[:, 1] = [0.3, 0.2, 0.1]
-    t0 = np.linspace(0.5, 1.4, 37)
-    t1 = t0 + 1 / 480.0
-    got = kinematic_strapdown(pos, fps, t0, t1)
-    want = 9.81 + A * w * (np.cos(w * t1) - np.cos(w * t0)) / (t1 - t0)
-    np.testing.assert_allclose(got[:, 0], np.abs(want), atol=1e-3 * A * w * w)
-    np.testing.assert_allclose(got[:, 1], 9.81, atol=1e-12)
 
 
 def test_simulated_motion_is_the_simulated_body(walk_run):
@@ -322,13 +230,6 @@ def test_landings_touchdowns_and_stance_skate_analytic():
     c[15:20] = c[38:] = True                                   # lands 3 frames late; at 34: 4 late
     assert landing_windows([12, 34], c, window=3, lag=10) == [(9, 19)]      # (31, 42) leaves the clip
     assert landing_windows([12], np.zeros(40, bool)) == [(9, 16)]           # no contact: around it
-    kin = np.full(40, 10.0)
-    phys = np.full(40, 10.0)
-    phys[17] = 40.0                                            # the floor's stop, after the contact
-    kin[10] = 20.0                                             # the reference's own deceleration
-    phys[30] = 99.0                                            # outside every window: not a heel strike
-    assert heel_strike_ratio(kin, phys, [(9, 19)]) == pytest.approx(40 / 20)
-    assert np.isnan(heel_strike_ratio(kin, phys, []))
     # a point sliding 0.1 m/s on the floor; the simulation's contact flags gate the phases
     p = np.zeros((60, 1, 3))
     p[:, 0, 0] = 0.1 * np.arange(60) / 60.0
@@ -395,13 +296,13 @@ def _issue_figures(rep, kin, phys, pb):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["walking1", "walking2", "walking3"])
-def test_library_walks_physics(name):
+def test_library_walks_physics(name, both_modes):
     """The procedural library's walks (6 s from 2.5 s, past the T-pose): the issue's figures."""
     from totalcap.sim.studio.motions import library
 
     h = compile_humanoid()
     mo = library(0, 8.5, h.skeleton, names=[name])[name].slice(150, 510)
-    kin, phys, rep, pb = _both_modes(mo)
+    kin, phys, rep, pb = both_modes(mo)
     _issue_figures(rep, kin, phys, pb)
 
 
@@ -428,9 +329,9 @@ def test_fast_walk_of_other_shapes_is_tracked(shape):
 REAL_WALKS = ["cmu_131_01_start_walk_stop.bvh", "bandai_walk_normal_001.bvh"]
 
 
-def _real_walk(name, shape=None):
+def _real_walk(both_modes, name, shape=None):
     """A real walking clip, whole, retargeted onto the humanoid of ``shape`` as `inspect` does:
-    :func:`_both_modes`."""
+    :func:`conftest._both_modes`."""
     from totalcap.sim.formats.bvh import read_bvh
     from totalcap.sim.studio.retarget import prepare_motion
 
@@ -438,15 +339,15 @@ def _real_walk(name, shape=None):
     if not path.is_file():
         pytest.skip(f"{path} not available")
     mo, _ = prepare_motion(read_bvh(path), compile_humanoid(shape).skeleton)
-    return _both_modes(mo, shape)
+    return both_modes(mo, shape)
 
 
 @pytest.mark.parametrize("name", REAL_WALKS)
-def test_real_walking_bvh_physics(name):
+def test_real_walking_bvh_physics(name, both_modes):
     """The real walking clips on the default humanoid: the issue's figures, and at the reference's
     landings physics reads at least kinematic playback's peaks, more on average (measured: CMU
     1.39 foot / 1.36 shank, Bandai 1.33 / 1.54; per landing 0.8-4.1)."""
-    kin, phys, rep, pb = _real_walk(name)
+    kin, phys, rep, pb = _real_walk(both_modes, name)
     _issue_figures(rep, kin, phys, pb)
     foot, shank = _ratios(kin, phys, pb)
     assert foot > 1.2 and shank > 1.0
@@ -457,12 +358,12 @@ def test_real_walking_bvh_physics(name):
 @pytest.mark.parametrize("shape", ["petite_slim", "average_female", "athletic_male", "heavy_male", "tall_slim",
                                    "heavy_female"])
 @pytest.mark.parametrize("name", REAL_WALKS)
-def test_real_walking_bvh_physics_other_shapes(name, shape):
+def test_real_walking_bvh_physics_other_shapes(name, shape, both_modes):
     """The same clips retargeted onto each subject shape: the issue's figures, and physics reads at
     least kinematic playback's landing peaks (measured 1.18-1.57 foot, 1.33-1.78 shank)."""
     from totalcap.sim.studio.humanoid import SUBJECT_SHAPES
 
-    kin, phys, rep, pb = _real_walk(name, SUBJECT_SHAPES[shape])
+    kin, phys, rep, pb = _real_walk(both_modes, name, SUBJECT_SHAPES[shape])
     _issue_figures(rep, kin, phys, pb)
     foot, shank = _ratios(kin, phys, pb)
     assert foot > 0.9 and shank > 0.9

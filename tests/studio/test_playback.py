@@ -153,7 +153,7 @@ def test_accelerometer_matches_site_trajectory(hum):
             errs.append(np.abs(got - expect).max())
             rng_sig.append(np.abs(expect).max())
     assert max(rng_sig) > 20.0                     # a demanding motion (measured 43 m/s²) ...
-    assert max(errs) < 0.1, (max(errs), max(rng_sig))   # ... read within 0.1 m/s² (measured 0.024)
+    assert max(errs) < 0.05, (max(errs), max(rng_sig))  # ... read within 0.05 m/s² (measured 0.024)
 
 
 def test_free_fall_without_inverse(hum):

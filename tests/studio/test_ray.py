@@ -20,7 +20,8 @@ import totalcap.sim  # noqa: F401  (MUJOCO_GL before mujoco)
 from totalcap.sim.studio.engines import RayEngine, make_engine
 from totalcap.sim.core.errors import UserError
 from totalcap.sim.studio.generate import GenerateConfig, generate, plan_shards, run_shard
-from tests.studio.test_generate import RES, _hashes, _wave_bvh
+
+RES = (96, 54)
 
 # parses as BVH (so it is planned) but no joint naming scheme fits it: run_shard raises UserError
 BAD_BVH = """HIERARCHY
@@ -47,13 +48,13 @@ Frame Time: 0.0166667
 """
 
 
-def test_without_ray_the_engine_says_how_to_install(monkeypatch, tmp_path, capsys):
+def test_without_ray_the_engine_says_how_to_install(wave_bvh, monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)     # `import ray` raises ImportError
     with pytest.raises(UserError, match=r"pip install 'totalcap\[ray\]'"):
         make_engine("ray")
     from totalcap.cli import main
 
-    bvh = _wave_bvh(tmp_path / "wave.bvh", 4)
+    bvh = wave_bvh(tmp_path / "wave.bvh", 4)
     rc = main(["generate", "--motions", str(bvh), "--out", str(tmp_path / "o"), "--engine", "ray", "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "pip install 'totalcap[ray]'" in err and "Traceback" not in err
@@ -83,14 +84,14 @@ def ray_local():
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+def reference(wave_bvh, file_hashes, tmp_path_factory):
     """Motions (2 BVHs) and the dataset the local engine writes from them (2 subjects)."""
     d = tmp_path_factory.mktemp("ref")
-    _wave_bvh(d / "m" / "walk_slow.bvh", 10, walk=0.4)
-    _wave_bvh(d / "m" / "punch_fast.bvh", 10)
+    wave_bvh(d / "m" / "walk_slow.bvh", 10, walk=0.4)
+    wave_bvh(d / "m" / "punch_fast.bvh", 10)
     cfg = GenerateConfig(motions=(str(d / "m"),), out=str(d / "local"), subjects=2, resolution=RES, seed=11)
     generate(cfg, progress=False)
-    return cfg, _hashes(Path(cfg.out))
+    return cfg, file_hashes(Path(cfg.out))
 
 
 def _attempt(cfg, shard, progress=None, *, log_dir, kill=()):
@@ -117,28 +118,28 @@ def _without_manifest(h: dict) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("output", ["shared", "driver"])
-def test_ray_writes_the_local_bytes(ray_local, reference, tmp_path, output):
+def test_ray_writes_the_local_bytes(file_hashes, ray_local, reference, tmp_path, output):
     cfg, ref = reference
     out = replace(cfg, out=str(tmp_path / output))
     frames = []
     engine = RayEngine(output=output)
     generate(out, progress=False, engine=engine)
-    got = _hashes(Path(out.out))
+    got = file_hashes(Path(out.out))
     assert _without_manifest(got) == _without_manifest(ref)      # every file, byte for byte, no .tmp left
     man = json.loads((Path(out.out) / "manifest.json").read_text())
     ref_man = json.loads((Path(cfg.out) / "manifest.json").read_text())
     assert man["shards"] == ref_man["shards"] and man["files"] == ref_man["files"]
     assert ray_local.is_initialized()                              # an instance it did not start is left running
-    if output == "driver":
-        return
-    # progress: the frames of every shard, reported on the driver as tasks complete
-    RayEngine(output=output).run(replace(cfg, out=str(tmp_path / f"p{output}")),
-                                 plan_shards(cfg)[0], frames.append, lambda s, e=None: None)
-    assert sorted(frames) == sorted(s.frames for s in plan_shards(cfg)[0]) and sum(frames) == 40
+    if output == "shared":
+        # progress: the frames of every shard, reported on the driver as tasks complete
+        RayEngine(output=output).run(replace(cfg, out=str(tmp_path / f"p{output}")),
+                                     plan_shards(cfg)[0], frames.append, lambda s, e=None: None,
+                                     run_shard=run_shard)
+        assert sorted(frames) == sorted(s.frames for s in plan_shards(cfg)[0]) and sum(frames) == 40
 
 
 @pytest.mark.slow
-def test_killed_task_is_retried_and_bad_bvh_is_reported(ray_local, reference, tmp_path):
+def test_killed_task_is_retried_and_bad_bvh_is_reported(file_hashes, ray_local, reference, tmp_path):
     cfg, ref = reference
     m = tmp_path / "m"
     m.mkdir()
@@ -161,7 +162,7 @@ def test_killed_task_is_retried_and_bad_bvh_is_reported(ray_local, reference, tm
     def data(h):
         return {k: v for k, v in h.items() if k != "manifest.json" and not k.endswith("shard.json")}
 
-    assert data(_hashes(Path(out.out))) == data(ref)
+    assert data(file_hashes(Path(out.out))) == data(ref)
     man = json.loads((Path(out.out) / "manifest.json").read_text())
     assert sorted(man["shards"]) == ["S1/acting1", "S1/walking1", "S2/acting1", "S2/walking1"]
     bad = sorted(s["shard"] for s in man["skipped"])
@@ -171,7 +172,7 @@ def test_killed_task_is_retried_and_bad_bvh_is_reported(ray_local, reference, tm
 
 
 @pytest.mark.slow
-def test_resume_after_an_interrupted_run(ray_local, reference, tmp_path):
+def test_resume_after_an_interrupted_run(file_hashes, ray_local, reference, tmp_path):
     cfg, ref = reference
     out = replace(cfg, out=str(tmp_path / "o"))
     logs = tmp_path / "logs"
@@ -192,7 +193,7 @@ def test_resume_after_an_interrupted_run(ray_local, reference, tmp_path):
     kept = {p: p.stat().st_mtime_ns for s in done for p in (Path(out.out) / s.subject / s.seq).iterdir()}
     before = _attempts(logs)
     generate(out, progress=False, engine=RayEngine(run=run))
-    assert _without_manifest(_hashes(Path(out.out))) == _without_manifest(ref)
+    assert _without_manifest(file_hashes(Path(out.out))) == _without_manifest(ref)
     assert {p: p.stat().st_mtime_ns for p in kept} == kept    # finished shards were not redone
     after = _attempts(logs)
     assert all(after[s.key] == before[s.key] for s in done)
@@ -200,7 +201,7 @@ def test_resume_after_an_interrupted_run(ray_local, reference, tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_engine_ray(ray_local, reference, tmp_path):
+def test_cli_engine_ray(file_hashes, ray_local, reference, tmp_path):
     from totalcap.cli import main
 
     cfg, ref = reference
@@ -208,4 +209,4 @@ def test_cli_engine_ray(ray_local, reference, tmp_path):
     rc = main(["generate", "--motions", cfg.motions[0], "--out", str(tmp_path / "o"), "--subjects", "2",
                "--resolution", f"{w}x{h}", "--seed", str(cfg.seed), "--engine", "ray", "--ray-output", "driver",
                "--no-progress"])
-    assert rc == 0 and _hashes(tmp_path / "o") == ref          # the manifest too: the engine is not in it
+    assert rc == 0 and file_hashes(tmp_path / "o") == ref          # the manifest too: the engine is not in it

@@ -5,7 +5,6 @@ Rendering here is software OpenGL (Mesa, headless EGL), all at small sizes.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import totalcap.sim  # noqa: F401  - first: sets MUJOCO_GL=egl before MuJoCo loads its GL backend
@@ -14,6 +13,7 @@ import numpy as np
 import pytest
 
 from totalcap.sim.core.camera import Camera, look_at
+from totalcap.sim.studio.humanoid import compile_humanoid
 from totalcap.sim.studio.render import MATTE_PRESETS, MatteNoise, MatteNoiser, SilhouetteRenderer, add_cameras
 from totalcap.sim.studio.rig import default_rig
 
@@ -176,18 +176,13 @@ def _test_body():
     return m, ids, feet
 
 
-def _bodies():
-    out = {"test_body": _test_body}
-    try:
-        from totalcap.sim.studio.humanoid import compile_humanoid
+def _humanoid():
+    h = compile_humanoid()
+    return h.model, list(h.body_geom_ids), [h.body_ids["LeftFoot"], h.body_ids["RightFoot"]]
 
-        def humanoid():
-            h = compile_humanoid()
-            return h.model, list(h.body_geom_ids), [h.body_ids["LeftFoot"], h.body_ids["RightFoot"]]
-        out["humanoid"] = humanoid
-    except Exception:  # noqa: BLE001 - the other engineer's module is optional here
-        pass
-    return out
+
+def _bodies():
+    return {"test_body": _test_body, "humanoid": _humanoid}
 
 
 @pytest.mark.parametrize("body", sorted(_bodies()))
@@ -230,21 +225,15 @@ def test_projected_geom_centres_fall_in_their_own_label(body):
     assert hits / total >= 0.99, (hits, total)
 
 
-def test_render_speed_and_shape():
+def test_render_shape():
+    """Eight binary masks of the rig's size (the timing: benchmarks/bench_timings.py)."""
     model, body_ids, _ = _test_body()
     cams = default_rig(W, H)
     d = _posed(model, np.random.default_rng(0))
     with SilhouetteRenderer(model, cams, body_ids) as r:
-        r.render(d)
-        t0 = time.perf_counter()
-        n = 5
-        for _ in range(n):
-            masks = r.render(d)
-        ms = (time.perf_counter() - t0) / n / len(cams) * 1e3
-    print(f"\nSilhouetteRenderer: {ms:.1f} ms per camera at {W}x{H}")
+        masks = r.render(d)
     assert masks.shape == (8, H, W) and masks.dtype == np.uint8
     assert set(np.unique(masks)) == {0, 255}
-    assert ms < 250  # generous: shared CPU, software GL
 
 
 def test_cameras_of_different_sizes():

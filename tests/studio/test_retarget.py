@@ -1,6 +1,5 @@
 """Retargeting, resampling and grounding (totalcap.sim.studio.retarget): name maps, rest-pose correction,
 round trips through other rest poses, analytic resampling, grounding, and real BVH walking."""
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +20,6 @@ from totalcap.sim.studio.retarget import (
 from totalcap.sim.core.skeleton import Skeleton, local_from_global
 from totalcap.sim.core.topology import END_SITES, TC_JOINTS, default_skeleton
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
 Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -338,13 +336,12 @@ def test_ground_one_shift_keeps_jumps():
 # ---------------------------------------------------------------------------
 # real files
 # ---------------------------------------------------------------------------
-def _need(name):
-    p = DATA / name
-    if not p.exists():
-        pytest.skip(f"{p} not available")
+@pytest.fixture
+def real_bvh(shared_data):
+    """``read_bvh`` of a file of ``../shared/data/bvh`` by name (the folder absent: skipped)."""
     from totalcap.sim.formats.bvh import read_bvh
 
-    return read_bvh(p)
+    return lambda name: read_bvh(shared_data / "bvh" / name)
 
 
 def _walk_checks(m: Motion, min_speed=0.8):
@@ -387,17 +384,17 @@ def _walk_checks(m: Motion, min_speed=0.8):
         assert sel.sum() > 10 and ahead.mean() > 0.95, (s, ahead.mean())
 
 
-def test_real_files_detected():
+def test_real_files_detected(real_bvh):
     for name, scheme in (("cmu_131_01_start_walk_stop.bvh", "cmu"), ("bandai_walk_normal_001.bvh", "bandai"),
                          ("bandai_punch_normal_001.bvh", "bandai"), ("bandai_respond_normal_001.bvh", "bandai")):
-        m = _need(name)
+        m = real_bvh(name)
         assert detect_scheme(m.skeleton.names) == scheme
 
 
 @pytest.mark.parametrize("name,missing", [("cmu_131_01_start_walk_stop.bvh", ["Spine2"]),
                                           ("bandai_walk_normal_001.bvh", ["Spine1", "Spine2"])])
-def test_real_walking_retargets_to_walking(name, missing):
-    src = _need(name)
+def test_real_walking_retargets_to_walking(real_bvh, name, missing):
+    src = real_bvh(name)
     m, rep = prepare_motion(src, default_skeleton(1.75))
     assert rep.missing == missing
     assert m.fps == 60.0 and abs(m.duration - src.duration) < 1 / 60
@@ -433,7 +430,7 @@ def test_hinges_undo_a_twist_parked_in_the_upper_arm():
     kept, _ = retarget(src, tgt, JOINT_MAPS["totalcapture"], twist="rest")
     for bone in ("RightArm", "LeftArm", "LeftUpLeg"):
         j = tgt.index(bone)
-        assert np.degrees(cv.quat_angle(out.fk()[1][:, j], g0[:, j])).max() < 1.0, bone
+        assert np.degrees(cv.quat_angle(out.fk()[1][:, j], g0[:, j])).max() < 1e-9, bone   # measured 1.9e-13
         assert np.degrees(cv.quat_angle(kept.fk()[1][:, j], g0[:, j])).min() > 45, bone
     np.testing.assert_allclose(out.fk()[0], m.fk()[0], atol=1e-9)
 
@@ -458,7 +455,7 @@ def test_feet_flattened_when_the_toe_landmark_differs():
         err_t = np.degrees(cv.quat_angle(tilted.fk()[1][:, j], g0[:, j]))
         err_f = np.degrees(cv.quat_angle(flat.fk()[1][:, j], g0[:, j]))
         want = np.degrees(np.arctan2(0.06825, 0.21) - np.arctan2(0.02, 0.12))
-        np.testing.assert_allclose(err_t, want, atol=1e-6)
+        np.testing.assert_allclose(err_t, want, atol=1e-9)        # measured 6.4e-14
         assert err_f.max() < 1e-6
         assert flat.meta["retarget"]["foot_pitch_deg"][f"{s}Foot"] == pytest.approx(want, abs=1e-6)
 
@@ -561,13 +558,13 @@ def test_lift_toes_clearance_follows_the_source_toes():
 
 
 @pytest.mark.parametrize("name", ["cmu_131_01_start_walk_stop.bvh", "bandai_walk_normal_001.bvh"])
-def test_real_walking_moves_at_walking_speed_without_toe_drag(name):
+def test_real_walking_moves_at_walking_speed_without_toe_drag(real_bvh, name):
     """The root walks at a walking speed, and the toes do not graze the floor through the swing (the
     toes lifted to the bare floor in swing slid 0.65 m per 'contact' on the Bandai walk)."""
     from scipy.ndimage import gaussian_filter1d
     from totalcap.sim.studio.playback import foot_skate
 
-    src = _need(name)
+    src = real_bvh(name)
     m, rep = prepare_motion(src, default_skeleton(1.75))
     v = gaussian_filter1d(np.gradient(m.root_pos[:, :2], axis=0) * m.fps, m.fps * 0.3, axis=0)
     fast = np.percentile(np.linalg.norm(v, axis=1), 90)

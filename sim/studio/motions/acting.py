@@ -61,24 +61,8 @@ def acting(skeleton: Skeleton | None = None, rng: np.random.Generator | None = N
     joints = list(UPPER)
     times = np.concatenate([[0.0], keyframe_times(rng, hold + blend + 0.2, max(seconds - 0.4, start), interval)])
     K = len(times)
-    # which arm leads each keyframe (both arms now and then)
-    roles = []
-    lead = "Right" if rng.random() < 0.6 else "Left"
-    for _ in range(K):
-        if rng.random() < 0.3:
-            lead = "Left" if lead == "Right" else "Right"
-        roles.append((lead, rng.random() < 0.3))
-    samplers = {}
-    for lead in ("Left", "Right"):
-        for both in (False, True):
-            other = "Left" if lead == "Right" else "Right"
-            amp = {j: 0.25 for j in joints}
-            amp.update({"Spine": 0.3, "Spine1": 0.3, "Spine2": 0.3, "Spine3": 0.3, "Neck": 0.6, "Head": 0.6})
-            for seg, a in (("Shoulder", 0.6), ("Arm", gesture_amplitude), ("ForeArm", gesture_amplitude),
-                           ("Hand", 0.5)):
-                amp[lead + seg] = a
-                amp[other + seg] = 0.6 * a if both else 0.15
-            samplers[(lead, both)] = box_sampler(joints, amp)
+    roles = _roles(rng, K)
+    samplers = _gesture_samplers(joints, gesture_amplitude)
 
     def sampler(r, k, m):
         return samplers[roles[k]](r, k, m)
@@ -90,11 +74,51 @@ def acting(skeleton: Skeleton | None = None, rng: np.random.Generator | None = N
     neutral = neutral_pose(joints)
     track = keyframed_track(body, rng, times, joints, sampler, t, walk_local, fixed={0: neutral, 1: neutral},
                             check=check)
+    local = _damped_gestures(body, root, walk_local, track, joints, info["moving"])
+    meta = dict(meta)
+    meta.update({"generator": "acting", "keyframes_s": times.tolist()})
+    return with_tpose_intro(body, root, local, hold, blend, name, meta)
+
+
+def _roles(rng: np.random.Generator, K: int) -> list[tuple[str, bool]]:
+    """Per keyframe, which arm leads ('Left', 'Right') and whether both arms gesture (now and then)."""
+    roles = []
+    lead = "Right" if rng.random() < 0.6 else "Left"
+    for _ in range(K):
+        if rng.random() < 0.3:
+            lead = "Left" if lead == "Right" else "Right"
+        roles.append((lead, rng.random() < 0.3))
+    return roles
+
+
+def _gesture_samplers(joints: list[str], gesture_amplitude: float) -> dict:
+    """``{(lead, both): box sampler}`` of the upper-body poses: the leading arm at
+    ``gesture_amplitude`` of its ranges, the other at 60 % of it (both) or 15 %."""
+    samplers = {}
+    for lead in ("Left", "Right"):
+        for both in (False, True):
+            other = "Left" if lead == "Right" else "Right"
+            amp = {j: 0.25 for j in joints}
+            amp.update({"Spine": 0.3, "Spine1": 0.3, "Spine2": 0.3, "Spine3": 0.3, "Neck": 0.6, "Head": 0.6})
+            for seg, a in (("Shoulder", 0.6), ("Arm", gesture_amplitude), ("ForeArm", gesture_amplitude),
+                           ("Hand", 0.5)):
+                amp[lead + seg] = a
+                amp[other + seg] = 0.6 * a if both else 0.15
+            samplers[(lead, both)] = box_sampler(joints, amp)
+    return samplers
+
+
+def _damped_gestures(body, root: np.ndarray, walk_local: np.ndarray, track: np.ndarray, joints: list[str],
+                     moving: np.ndarray) -> np.ndarray:
+    """``local (T, J, 4)``: the walk with the upper ``joints`` blended towards the gesture ``track``
+    (Euler angles), damped while walking (``moving`` 0..1); where the blend grazes the torso, the
+    gesture itself."""
+    skeleton = body.skel
     idx = [skeleton.index(j) for j in joints]
     gest = cv.euler_to_quat(track, LIMIT_EULER_ORDER)
     # gestures damped while walking: a blend of Euler angles, which stays inside the limit boxes
     walk_e = np.stack([joint_angles(walk_local[:, k], j) for k, j in zip(idx, joints)], 1)
-    w = (1.0 - 0.6 * info["moving"])[:, None, None]
+    w = (1.0 - 0.6 * moving)[:, None, None]
     local = walk_local.copy()
     local[:, idx] = cv.euler_to_quat(walk_e + w * (track - walk_e), LIMIT_EULER_ORDER)
     # the blend may graze the torso where neither track does: fall back to the gesture there
@@ -103,6 +127,4 @@ def acting(skeleton: Skeleton | None = None, rng: np.random.Generator | None = N
     if np.any(bad):
         sel = np.flatnonzero(bad)
         local[np.ix_(sel, idx)] = gest[sel]
-    meta = dict(meta)
-    meta.update({"generator": "acting", "keyframes_s": times.tolist()})
-    return with_tpose_intro(body, root, local, hold, blend, name, meta)
+    return local

@@ -62,20 +62,8 @@ def random_smooth(skeleton: Skeleton | None = None, rng: np.random.Generator | N
     times = np.concatenate([[0.0], keyframe_times(rng, start, max(seconds - 0.5, start + 0.5), interval)])
     K = len(times)
     joints = list(UPPER) + list(LOWER)
-    # the supporting leg per keyframe (changes now and then)
-    stance = []
-    side = "Left" if rng.random() < 0.5 else "Right"
-    for _ in range(K):
-        if rng.random() < 0.4:
-            side = "Right" if side == "Left" else "Left"
-        stance.append(side)
-    amp_free = {j: amplitude for j in joints}
-    amp_free.update({j: amplitude * 0.5 for j in ("Spine", "Spine1", "Spine2", "Spine3")})
-    samplers = {}
-    for s in ("Left", "Right"):
-        amp = dict(amp_free)
-        amp.update({f"{s}UpLeg": 0.12, f"{s}Leg": 0.08, f"{s}Foot": 0.1})
-        samplers[s] = box_sampler(joints, amp)
+    stance = _stance_sides(rng, K)
+    samplers = _stance_samplers(joints, amplitude)
 
     def sampler(r, k, m):
         return samplers[stance[k]](r, k, m)
@@ -105,3 +93,27 @@ def random_smooth(skeleton: Skeleton | None = None, rng: np.random.Generator | N
     root = plant_feet(body, root, local)
     meta = {"generator": "random_smooth", "amplitude": amplitude, "keyframes_s": times.tolist()}
     return with_tpose_intro(body, root, local, hold, blend, name, meta)
+
+
+def _stance_sides(rng: np.random.Generator, K: int) -> list[str]:
+    """The supporting leg ('Left', 'Right') per keyframe (changes now and then)."""
+    stance = []
+    side = "Left" if rng.random() < 0.5 else "Right"
+    for _ in range(K):
+        if rng.random() < 0.4:
+            side = "Right" if side == "Left" else "Left"
+        stance.append(side)
+    return stance
+
+
+def _stance_samplers(joints: list[str], amplitude: float) -> dict:
+    """``{side: box sampler}``: every joint at ``amplitude`` of its range (the spine at half), the
+    supporting leg (``side``) nearly straight."""
+    amp_free = {j: amplitude for j in joints}
+    amp_free.update({j: amplitude * 0.5 for j in ("Spine", "Spine1", "Spine2", "Spine3")})
+    samplers = {}
+    for s in ("Left", "Right"):
+        amp = dict(amp_free)
+        amp.update({f"{s}UpLeg": 0.12, f"{s}Leg": 0.08, f"{s}Foot": 0.1})
+        samplers[s] = box_sampler(joints, amp)
+    return samplers

@@ -80,58 +80,10 @@ def range_of_motion(skeleton: Skeleton | None = None, rng: np.random.Generator |
     n = int(round(seconds * FPS)) + 1
     t = np.arange(n) / FPS
 
-    def collides(poses):  # poses (N, nj, 3)
-        N = poses.shape[0]
-        q = np.zeros((N, skeleton.num_joints, 4))
-        q[..., 0] = 1.0
-        q[:, [skeleton.index(j) for j in joints]] = cv.euler_to_quat(poses, LIMIT_EULER_ORDER)
-        return collisions(body, np.zeros((N, 3)), q)
+    def extreme(base, js, ax, target):
+        return _safe_extreme(body, joints, jix, base, js, ax, target)
 
-    def safe_extreme(base, js, ax, target):
-        """Largest fraction of the way from base to target (for joints js, axis ax) that does not collide."""
-        def pose(f):
-            p = base.copy()
-            for j in js:
-                p[jix[j], ax] = base[jix[j], ax] + f * (target[j] - base[jix[j], ax])
-            return p
-        fr = np.linspace(0, 1, 21)
-        bad = collides(np.stack([pose(f) for f in fr]))
-        if not bad.any():
-            return pose(1.0)
-        first = int(np.argmax(bad))
-        return pose(0.9 * fr[max(first - 1, 0)])
-
-    times, keys = [0.0, hold + blend + 0.2], [neutral, neutral]
-    items = _items()
-    order = []
-    while times[-1] < seconds - 1.0:
-        if not order:
-            order = list(rng.permutation(len(items)))
-        js, axis, over = items[order.pop()]
-        ax = _AX[axis]
-        base = neutral.copy()
-        for j, v in over.items():
-            base[jix[j]] = v
-        amp = rng.uniform(*amplitude)
-        lo = {j: base[jix[j], ax] + amp * (limits_array(j)[ax, 0] - base[jix[j], ax]) for j in js}
-        hi = {j: base[jix[j], ax] + amp * (limits_array(j)[ax, 1] - base[jix[j], ax]) for j in js}
-        seq = [base, safe_extreme(base, js, ax, lo), safe_extreme(base, js, ax, hi), base]
-        if rng.random() < 0.5:
-            seq = [seq[0], seq[2], seq[1], seq[3]]
-        if over:  # get into the base pose first, and back to standing after
-            seq = [base] + seq + [neutral]
-        dts = [rng.uniform(*segment_seconds) * (2.0 if k == 2 and not over or k == 3 and over else 1.0)
-               for k in range(len(seq))]
-        if times[-1] + sum(dts) > seconds - 0.4:   # an item is done whole or not at all
-            break
-        for dt, p in zip(dts, seq):
-            times.append(times[-1] + dt)
-            keys.append(p)
-    if not np.allclose(keys[-1], neutral):
-        times.append(min(times[-1] + 1.0, seconds))
-        keys.append(neutral)
-    times = np.array(times)
-    keys = np.stack(keys)
+    times, keys = _rom_keyframes(rng, neutral, jix, extreme, seconds, hold + blend + 0.2, amplitude, segment_seconds)
     # minimum-jerk between consecutive keyframes (each move starts and ends at rest)
     k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
     w = smoothstep((t - times[k]) / (times[k + 1] - times[k]))
@@ -146,5 +98,70 @@ def range_of_motion(skeleton: Skeleton | None = None, rng: np.random.Generator |
     root[:, 2] = body.hips_h
     meta = {"generator": "range_of_motion", "keyframes_s": times.tolist()}
     return with_tpose_intro(body, root, local, hold, blend, name, meta)
+
+
+def _safe_extreme(body, joints: list[str], jix: dict[str, int], base: np.ndarray, js, ax: int,
+                  target: dict) -> np.ndarray:
+    """The pose ``(nj, 3)`` (Euler angles of ``joints``) the largest fraction of the way from
+    ``base`` to ``target`` (``{joint: angle}`` on axis ``ax`` of joints ``js``) that does not
+    collide (tried in 1/20 steps; 90 % of the last free one)."""
+    skeleton = body.skel
+
+    def collides(poses):  # poses (N, nj, 3)
+        N = poses.shape[0]
+        q = np.zeros((N, skeleton.num_joints, 4))
+        q[..., 0] = 1.0
+        q[:, [skeleton.index(j) for j in joints]] = cv.euler_to_quat(poses, LIMIT_EULER_ORDER)
+        return collisions(body, np.zeros((N, 3)), q)
+
+    def pose(f):
+        p = base.copy()
+        for j in js:
+            p[jix[j], ax] = base[jix[j], ax] + f * (target[j] - base[jix[j], ax])
+        return p
+
+    fr = np.linspace(0, 1, 21)
+    bad = collides(np.stack([pose(f) for f in fr]))
+    if not bad.any():
+        return pose(1.0)
+    first = int(np.argmax(bad))
+    return pose(0.9 * fr[max(first - 1, 0)])
+
+
+def _rom_keyframes(rng: np.random.Generator, neutral: np.ndarray, jix: dict[str, int], extreme, seconds: float,
+                   start: float, amplitude: tuple[float, float], segment_seconds: tuple[float, float]):
+    """``(times (K,), keys (K, nj, 3))``: the sweeps' keyframes from standing at ``start`` s,
+    the items in random order (each whole or not at all, to ``seconds − 0.4``), back to
+    standing at the end; ``extreme(base, js, ax, target)`` is :func:`_safe_extreme`."""
+    times, keys = [0.0, start], [neutral, neutral]
+    items = _items()
+    order = []
+    while times[-1] < seconds - 1.0:
+        if not order:
+            order = list(rng.permutation(len(items)))
+        js, axis, over = items[order.pop()]
+        ax = _AX[axis]
+        base = neutral.copy()
+        for j, v in over.items():
+            base[jix[j]] = v
+        amp = rng.uniform(*amplitude)
+        lo = {j: base[jix[j], ax] + amp * (limits_array(j)[ax, 0] - base[jix[j], ax]) for j in js}
+        hi = {j: base[jix[j], ax] + amp * (limits_array(j)[ax, 1] - base[jix[j], ax]) for j in js}
+        seq = [base, extreme(base, js, ax, lo), extreme(base, js, ax, hi), base]
+        if rng.random() < 0.5:
+            seq = [seq[0], seq[2], seq[1], seq[3]]
+        if over:  # get into the base pose first, and back to standing after
+            seq = [base] + seq + [neutral]
+        dts = [rng.uniform(*segment_seconds) * (2.0 if k == 2 and not over or k == 3 and over else 1.0)
+               for k in range(len(seq))]
+        if times[-1] + sum(dts) > seconds - 0.4:   # an item is done whole or not at all
+            break
+        for dt, p in zip(dts, seq):
+            times.append(times[-1] + dt)
+            keys.append(p)
+    if not np.allclose(keys[-1], neutral):
+        times.append(min(times[-1] + 1.0, seconds))
+        keys.append(neutral)
+    return np.array(times), np.stack(keys)
 
 

@@ -93,9 +93,7 @@ def _plan(body: Body, rng: np.random.Generator, seconds: float, t_start: float, 
     bouts = []
 
     def across(c):
-        """A waypoint on the far side of the middle (back and forth, loops, figures of eight)."""
-        away = np.arctan2(-c[1], -c[0]) if np.linalg.norm(c) > 0.3 else rng.uniform(-np.pi, np.pi)
-        return rng.uniform(0.4, 0.9) * area_radius * _dir(away + rng.uniform(-1.0, 1.0))
+        return _across(rng, c, area_radius)
 
     wp = across(C)
     returning = False
@@ -115,26 +113,11 @@ def _plan(body: Body, rng: np.random.Generator, seconds: float, t_start: float, 
                     returning = True
                 elif np.linalg.norm(wp - C) < 0.8:
                     wp = across(C)
-                to_wp = wp - C
-                err = (np.arctan2(to_wp[1], to_wp[0]) - yaw + np.pi) % (2 * np.pi) - np.pi
-                turn = max(max_turn, 0.5) if returning else max_turn
-                if abs(err) < 0.3:
-                    returning = False
-                yaw = yaw + float(np.clip(0.6 * err, -turn, turn))
+                yaw, returning = _steer(yaw, wp - C, returning, max_turn)
                 C = C + step * _dir(yaw)
             sgn = 1.0 if side == "Left" else -1.0
-            P = C + sgn * w * _perp(yaw)
-            # never closer than 1.8 hip half-widths to the other foot (sharp turns)
             other = "Right" if side == "Left" else "Left"
-            Q = np.array(feet[other][:2])
-            d = P - Q
-            gap = 1.8 * w
-            if np.linalg.norm(d) < gap:
-                lat = sgn * _perp(yaw)
-                # move along the foot's own side until the gap holds
-                b = float(d @ lat)
-                c = float(d @ d) - gap ** 2
-                P = P + lat * (-b + np.sqrt(max(b * b - c, 0.0)))
+            P = _apart(C + sgn * w * _perp(yaw), np.array(feet[other][:2]), sgn * _perp(yaw), 1.8 * w)
             new = (P[0], P[1], yaw + sgn * toe_out)
             kind = "first" if k == 0 else ("closing" if closing else "normal")
             events[side].append((lift, land, feet[side], new, kind))
@@ -146,6 +129,52 @@ def _plan(body: Body, rng: np.random.Generator, seconds: float, t_start: float, 
         bouts.append((t, t_end))
         t = t_end + (rng.uniform(*pause_s) if stops else 0.3)
     return events, init, bouts, Ts
+
+
+def _across(rng: np.random.Generator, c: np.ndarray, area_radius: float) -> np.ndarray:
+    """A waypoint on the far side of the middle from ``c`` (back and forth, loops, figures of eight)."""
+    away = np.arctan2(-c[1], -c[0]) if np.linalg.norm(c) > 0.3 else rng.uniform(-np.pi, np.pi)
+    return rng.uniform(0.4, 0.9) * area_radius * _dir(away + rng.uniform(-1.0, 1.0))
+
+
+def _steer(yaw: float, to_wp: np.ndarray, returning: bool, max_turn: float) -> tuple[float, bool]:
+    """``(yaw, returning)`` after one step towards the waypoint ``to_wp`` away (m): 60 % of the
+    heading error, at most ``max_turn`` (0.5 rad when turning back into the area); the return ends
+    within 0.3 rad of the waypoint's heading."""
+    err = (np.arctan2(to_wp[1], to_wp[0]) - yaw + np.pi) % (2 * np.pi) - np.pi
+    turn = max(max_turn, 0.5) if returning else max_turn
+    if abs(err) < 0.3:
+        returning = False
+    return yaw + float(np.clip(0.6 * err, -turn, turn)), returning
+
+
+def _apart(P: np.ndarray, Q: np.ndarray, lat: np.ndarray, gap: float) -> np.ndarray:
+    """Foot placement ``P`` moved along the foot's own side ``lat`` (unit) until it is ``gap``
+    (m) from the other foot at ``Q`` (sharp turns); unchanged where it already is."""
+    d = P - Q
+    if np.linalg.norm(d) < gap:
+        b = float(d @ lat)
+        c = float(d @ d) - gap ** 2
+        P = P + lat * (-b + np.sqrt(max(b * b - c, 0.0)))
+    return P
+
+
+def _about_toe(P, phi: np.ndarray, toe_off: np.ndarray, ah: float) -> np.ndarray:
+    """Ankle positions ``(n, 3)`` of a foot placed at ``P = (x, y, yaw)`` pitched by ``phi (n,)`` (toe
+    down) about its toe tip, fixed on the floor."""
+    toe = np.array([P[0], P[1], 0.0]) + cv.quat_to_mat(cv.axis_angle_to_quat(_Z, np.array(P[2]))) @ toe_off \
+        + np.array([0, 0, ah])
+    R = _rz(np.full_like(phi, P[2])) @ _ry(phi)
+    return toe + np.einsum("tij,j->ti", R, -toe_off)
+
+
+def _about_heel(P, phi: np.ndarray, heel_back: float, ah: float) -> np.ndarray:
+    """Ankle positions ``(n, 3)`` of a foot placed at ``P = (x, y, yaw)`` pitched by ``phi (n,)``
+    about its heel (``heel_back`` m behind the ankle, on the floor)."""
+    R0 = _rz(np.array(P[2]))
+    heel = np.array([P[0], P[1], ah]) + R0 @ np.array([-heel_back, 0.0, -ah])
+    R = _rz(np.full_like(phi, P[2])) @ _ry(phi)
+    return heel + np.einsum("tij,j->ti", R, np.array([heel_back, 0.0, ah]))
 
 
 def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts: float, clearance: float,
@@ -168,19 +197,6 @@ def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts
         yaw[mask] = P[2]
         pitch[mask] = 0.0
 
-    def about_toe(P, phi):
-        # toe tip fixed on the floor, foot pitched by phi (toe down)
-        toe = np.array([P[0], P[1], 0.0]) + cv.quat_to_mat(cv.axis_angle_to_quat(_Z, np.array(P[2]))) @ toe_off \
-            + np.array([0, 0, ah])
-        R = _rz(np.full_like(phi, P[2])) @ _ry(phi)
-        return toe + np.einsum("tij,j->ti", R, -toe_off)
-
-    def about_heel(P, phi):
-        R0 = _rz(np.array(P[2]))
-        heel = np.array([P[0], P[1], ah]) + R0 @ np.array([-heel_back, 0.0, -ah])
-        R = _rz(np.full_like(phi, P[2])) @ _ry(phi)
-        return heel + np.einsum("tij,j->ti", R, np.array([heel_back, 0.0, ah]))
-
     for (tl, td, Pf, Pt, kind) in events:
         # the first step starts from standing (little heel rise); the closing step lands flat
         phi_to_k = phi_to * (0.4 if kind == "first" else 1.0)
@@ -189,7 +205,7 @@ def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts
         m = (t >= tl - HO) & (t < tl)
         if np.any(m):
             ph = phi_to_k * smoothstep((t[m] - (tl - HO)) / HO)
-            pos[m] = about_toe(Pf, ph)
+            pos[m] = _about_toe(Pf, ph, toe_off, ah)
             pitch[m] = ph
             yaw[m] = Pf[2]
         # swing
@@ -197,8 +213,8 @@ def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts
         if np.any(m):
             tau = (t[m] - tl) / (td - tl)
             s = smoothstep(tau)
-            a0 = about_toe(Pf, np.array([phi_to_k]))[0]
-            a1 = about_heel(Pt, np.array([-phi_hs_k]))[0]
+            a0 = _about_toe(Pf, np.array([phi_to_k]), toe_off, ah)[0]
+            a1 = _about_heel(Pt, np.array([-phi_hs_k]), heel_back, ah)[0]
             p = a0 + s[:, None] * (a1 - a0)
             p[:, 2] += clearance * np.sin(np.pi * tau) ** 1.5 * (1 + 0.3 * np.sin(np.pi * tau))
             pos[m] = p
@@ -210,7 +226,7 @@ def _foot_track(body: Body, toe_off: np.ndarray, events, init, t: np.ndarray, Ts
         m = (t >= td) & (t < td + HR)
         if np.any(m):
             ph = -phi_hs_k * (1 - smoothstep((t[m] - td) / HR))
-            pos[m] = about_heel(Pt, ph)
+            pos[m] = _about_heel(Pt, ph, heel_back, ah)
             pitch[m] = ph
             yaw[m] = Pt[2]
         nxt = [e[0] for e in events if e[0] > td]
@@ -372,7 +388,6 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
     (0 standing .. 1 walking).
     """
     sk = body.skel
-    i = sk.index
     legk = body.leg / 0.8575
     speed = float(speed if speed is not None else rng.uniform(1.0, 1.4) * np.sqrt(legk))
     step = float(step_length if step_length is not None else rng.uniform(0.62, 0.74) * body.leg)
@@ -385,16 +400,36 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
                                     stops, start_xy, start_yaw, toe_out=0.06, bout_s=bout_seconds,
                                     pause_s=pause_seconds)
 
-    toe_off = {s: sk.offsets[i(f"{s}Toe_End")] for s in ("Left", "Right")}
-    feet = {}
-    for s in ("Left", "Right"):
-        feet[s] = _foot_track(body, toe_off[s], events[s], init[s], t, Ts, clearance=0.07 * body.leg,
-                              phi_to=0.75, phi_hs=0.22)
+    toe_off = {s: sk.offsets[sk.index(f"{s}Toe_End")] for s in ("Left", "Right")}
+    feet = {s: _foot_track(body, toe_off[s], events[s], init[s], t, Ts, clearance=0.07 * body.leg,
+                           phi_to=0.75, phi_hs=0.22) for s in ("Left", "Right")}
     _keep_apart(feet, 1.8 * body.hip_half, toe_off, 1.3 * body.hip_half, 0.5 * body.shank)
-    aL, yL, pL, sL = feet["Left"]
-    aR, yR, pR, sR = feet["Right"]
+    pel_xy, heading, wL, g, moving = _pelvis_track(feet, step, Ts)
+    # --- pelvis orientation
+    yaw_p = heading - 0.08 * g
+    tilt = 0.05 * moving
+    roll = 0.05 * (2 * wL - 1) * moving
+    G_hips = _rz(yaw_p) @ _ry(tilt) @ _rx(roll)
+    hip_off = {s: sk.offsets[sk.index(f"{s}UpLeg")] for s in ("Left", "Right")}
+    z = _pelvis_height(body, feet, G_hips, pel_xy, hip_off, moving)
+    root = np.concatenate([pel_xy, z[:, None]], -1)
+    G = _leg_frames(body, feet, root, G_hips, yaw_p, hip_off)
+    ang = _upper_body_angles(g, tilt, roll, moving, arm_swing, n)
+    local = _assemble_local(sk, pose_quats(sk, ang, n), G, feet, toe_off)
+    meta = {"generator": "walking", "speed_mps": speed, "step_length_m": step, "arm_swing_rad": arm_swing,
+            "bouts": [(float(a), float(b)) for a, b in bouts]}
+    info = {"stance": {"Left": feet["Left"][3], "Right": feet["Right"][3]}, "moving": moving}
+    return root, local, meta, info
 
-    # --- support weight (1 = on the left foot) and pelvis ground point
+
+def _pelvis_track(feet: dict, step: float, Ts: float):
+    """``(pel_xy (T, 2), heading (T,), wL (T,), g (T,), moving (T,))`` from the feet's tracks:
+    the pelvis's ground point (between the feet, drawn towards the supporting one), its heading,
+    the support weight (1 = on the left foot), which leg is ahead (+1 left ahead by a step, −1
+    right) and how much the body walks (0 standing .. 1 walking); all smoothed over fractions of
+    the step time ``Ts`` (s)."""
+    aL, yL, _, sL = feet["Left"]
+    aR, yR, _, sR = feet["Right"]
     wL = np.where(sL & ~sR, 1.0, np.where(sR & ~sL, 0.0, 0.5))
     wL = gaussian_smooth(wL, 0.12 * Ts * FPS)
     mid = 0.5 * (aL[:, :2] + aR[:, :2])
@@ -402,20 +437,18 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
     pel_xy = gaussian_smooth(mid + 0.35 * (support - mid), 0.2 * Ts * FPS)
     heading = gaussian_smooth(0.5 * (yL + yR), 0.3 * Ts * FPS)
     fwd = np.stack([np.cos(heading), np.sin(heading)], -1)
-    # which leg is ahead: +1 left ahead by a step, -1 right ahead
     g = np.clip(np.sum((aL[:, :2] - aR[:, :2]) * fwd, -1) / step, -1.2, 1.2)
     g = gaussian_smooth(g, 0.08 * Ts * FPS)
     moving = gaussian_smooth((~(sL & sR)).astype(float), 0.3 * Ts * FPS)   # 0 standing .. 1 walking
+    return pel_xy, heading, wL, g, moving
 
-    # --- pelvis orientation
-    yaw_p = heading - 0.08 * g
-    tilt = 0.05 * moving
-    roll = 0.05 * (2 * wL - 1) * moving
-    G_hips = _rz(yaw_p) @ _ry(tilt) @ _rx(roll)
 
-    # --- pelvis height: standing height, lowered where a leg would not reach
+def _pelvis_height(body: Body, feet: dict, G_hips: np.ndarray, pel_xy: np.ndarray, hip_off: dict,
+                   moving: np.ndarray) -> np.ndarray:
+    """``(T,)`` the pelvis height, m: standing height, lowered where a leg would not reach its
+    ankle (at most 98.5 % of the leg's length, smoothed; then 99.4 %, 99.7 %)."""
+    aL, aR = feet["Left"][0], feet["Right"][0]
     hips_z0 = body.hips_h - (0.002 + 0.02 * moving) * body.leg
-    hip_off = {s: sk.offsets[i(f"{s}UpLeg")] for s in ("Left", "Right")}
 
     def zmax(r):
         zs = []
@@ -429,32 +462,38 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
     z = gaussian_smooth(z, 0.05 * FPS)
     # where the smoothed height still stretches a leg past 99.4 % of its length, lower it smoothly (a
     # running maximum of the excess, then smoothed over 0.05 s, so that it covers the excess); the hard
-    # clamp that follows then hardly bites. The clamp alone held the leading leg at 99.7 % of its length
-    # for a few frames at each landing and kinked the knee (up to 650 rad/s²). (98.5 % gave smaller knee
-    # peaks but lowered the pelvis in double support enough to push the trailing ankle past its
-    # dorsiflexion limit.)
+    # clamp that follows then hardly bites (alone it held the leading leg at 99.7 % of its length for
+    # a few frames at each landing and kinked the knee; 98.5 % lowers the pelvis in double support
+    # enough to push the trailing ankle past its dorsiflexion limit)
     excess = np.maximum(z - zmax(0.994), 0.0)
     z = z - _smooth_cover(excess, 0.05 * FPS)
-    z = np.minimum(z, zmax(0.997))
-    root = np.concatenate([pel_xy, z[:, None]], -1)
+    return np.minimum(z, zmax(0.997))
 
-    # --- legs by IK
-    ang = {}
+
+def _leg_frames(body: Body, feet: dict, root: np.ndarray, G_hips: np.ndarray, yaw_p: np.ndarray,
+                hip_off: dict) -> dict[str, np.ndarray]:
+    """Global rotation matrices ``(T, 3, 3)`` of the hips and of each leg's thigh, shank (two-bone
+    IK onto the ankle track, the knee between the foot's and the pelvis's heading, a little
+    outwards) and foot (its yaw and pitch)."""
     G = {"Hips": G_hips}
     for s, (a, yw, ph, _) in feet.items():
         hip = root + np.einsum("tij,j->ti", G_hips, hip_off[s])
-        # the knee points between the foot's and the pelvis's heading, a little outwards
         sg = 1.0 if s == "Left" else -1.0
         kyaw = 0.5 * (yw + yaw_p) + sg * 0.12
         f3 = np.stack([np.cos(kyaw), np.sin(kyaw), np.zeros_like(yw)], -1)
         G1, G2, _ = leg_ik(hip, a, f3, body.thigh, body.shank)
         G[f"{s}UpLeg"], G[f"{s}Leg"] = G1, G2
         G[f"{s}Foot"] = _rz(yw) @ _ry(ph)
+    return G
 
-    # --- trunk, head, arms as Euler angles (order y x z) relative to their parents
-    Tn = n
+
+def _upper_body_angles(g: np.ndarray, tilt: np.ndarray, roll: np.ndarray, moving: np.ndarray,
+                       arm_swing: float, Tn: int) -> dict[str, np.ndarray]:
+    """Euler angles ``(T, 3)`` (order y x z, relative to the parents, rad) of the trunk, head and
+    arms: the thorax turned against the pelvis, the arms swinging opposite to the legs."""
+    ang = {}
     thorax_rel = 0.08 * g + 0.05 * g            # thorax turns opposite to the pelvis
-    for k, seg in enumerate(("Spine", "Spine1", "Spine2", "Spine3")):
+    for seg in ("Spine", "Spine1", "Spine2", "Spine3"):
         ang[seg] = np.stack([(-tilt + 0.02 * moving) / 4, -roll / 4, thorax_rel / 4], -1)
     ang["Neck"] = np.stack([0.03 * moving, np.zeros(Tn), -0.5 * 0.05 * g], -1)
     ang["Head"] = np.stack([-0.02 * moving, np.zeros(Tn), -0.5 * 0.05 * g], -1)
@@ -466,8 +505,13 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
         ang[f"{s}Arm"] = np.stack([swing - 0.04 * moving, np.full(Tn, base[1]), np.zeros(Tn)], -1)
         flex = 0.15 + 0.35 * moving * np.clip(-swing / max(arm_swing, 1e-6), 0, 1) + 0.1 * moving
         ang[f"{s}ForeArm"] = np.stack([np.zeros(Tn), np.zeros(Tn), -sg * flex], -1)
-    local = pose_quats(sk, ang, Tn)
-    # legs and root from the global frames
+    return ang
+
+
+def _assemble_local(sk: Skeleton, local: np.ndarray, G: dict, feet: dict, toe_off: dict) -> np.ndarray:
+    """``local (T, J, 4)`` (the upper body's, changed in place) with the root and legs from their
+    global frames ``G`` (the swing foot pitched by :func:`_swing_foot`)."""
+    i = sk.index
     Gq = {k: cv.mat_to_quat(v) for k, v in G.items()}
     local[:, 0] = Gq["Hips"]
     for s in ("Left", "Right"):
@@ -475,10 +519,7 @@ def walk_arrays(body: Body, rng: np.random.Generator, seconds: float, *, t_start
         local[:, i(f"{s}Leg")] = cv.quat_mul(cv.quat_conj(Gq[f"{s}UpLeg"]), Gq[f"{s}Leg"])
         lf = cv.quat_mul(cv.quat_conj(Gq[f"{s}Leg"]), Gq[f"{s}Foot"])
         local[:, i(f"{s}Foot")] = _swing_foot(lf, feet[s][3], G[f"{s}Leg"], feet[s][0], toe_off[s])
-    meta = {"generator": "walking", "speed_mps": speed, "step_length_m": step, "arm_swing_rad": arm_swing,
-            "bouts": [(float(a), float(b)) for a, b in bouts]}
-    info = {"stance": {"Left": sL, "Right": sR}, "moving": moving}
-    return root, local, meta, info
+    return local
 
 
 def walking(skeleton: Skeleton | None = None, rng: np.random.Generator | None = None, seconds: float = 30.0, *,
