@@ -32,7 +32,7 @@ from torch import nn
 class FusionConfig:
     joints: int = 21
     hidden: int = 256
-    align: bool = False      # absent in models trained before the option: False
+    align: bool = False      # a model file without the field: False
 
 
 class FusionLayer(nn.Module):

@@ -87,7 +87,7 @@ class VolumetricPoseNet(nn.Module):
             raise ValueError(f"VolumetricPoseNet: head must be 'fc' or 'heatmap', got {head!r}")
         self.config = {"n": int(n), "n_joints": int(n_joints), "width": int(width), "hidden": int(hidden)}
         if head != "fc":
-            self.config["head"] = head          # absent = "fc": checkpoints from before the option load
+            self.config["head"] = head          # a checkpoint without the field: "fc"
         self.head_kind = head
         w, J = width, n_joints
 

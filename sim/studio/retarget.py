@@ -769,11 +769,9 @@ def resample(motion: Motion, fps: float = 60.0) -> Motion:
     quaternion component (signs aligned along time), renormalised; root ``(T, 3)``
     metres: a cubic spline (with fewer than 4 source frames: slerp and linear). Both are
     exact at the source frames and have continuous first and second derivatives, so the
-    simulated accelerometers and gyros see no artefact of the source's frame rate. (Slerp between the two nearest source frames,
-    used with fewer than 4 frames, keeps the angular velocity constant between source
-    frames and jumps it at each: a 30 fps clip played at 60 fps then had all of each
-    angular-velocity change in every other frame, and its shank accelerometers' 99th
-    percentile was 1.6 times the spline's, 44.9 against 28.8 m/s² on the Bandai walk.)
+    simulated accelerometers and gyros see no artefact of the source's frame rate (slerp between
+    the two nearest source frames keeps the angular velocity constant between source frames
+    and jumps it at each, which the accelerometers read as peaks).
     Output frame ``i`` is at time ``i / fps`` from the first source frame; the last
     output frame is the last one not after the source's end.
     """

@@ -58,11 +58,10 @@ floor itself: it spreads the stop over several frames or drives the foot on into
 floor (a retargeted clip before its stance feet are planted: up to 5.5 cm deep). Where
 the reference stops the heel within a frame or two, and its terminal swing decelerates the foot harder just
 before (the procedural walk, most mocap landings), the two peaks are alike
-(``scripts/landing_kinematics.py`` measures a reference's landings). Where physics reads more,
-how much depended on the timestep while it was the controller's 1/960 s (16 substeps a frame,
-where the 2 ms contact is at MuJoCo's limit of two timesteps): the mocap walks' foot ratios
-were 1.45 and 2.11 there and 1.3–1.6 at 32–96 substeps, where they stay (the procedural walks'
-stay at 1.0 at every timestep). Hence the finer physics step under the same controller.
+(``scripts/landing_kinematics.py`` measures a reference's landings). The physics steps at
+1/2880 s (48 substeps a frame) under a 960 Hz controller: with fewer substeps MuJoCo's 2 ms
+contact sits at its limit of two timesteps and the mocap walks' heel-strike figures depend on
+the timestep (docs/physics.md has the figures per substep count).
 ``accelerometer_traces_at`` (``benchmarks/heel_strike.py``, the heel-strike diagnostics) reads both playbacks at output rates up to the substeps' (the
 strap-down output of the substeps' readings, ``PhysicsPlayback(record_substeps=True)``), where
 the floor's stop, a few ms long, reads well above the reference's, which its frames spread over
