@@ -94,27 +94,16 @@ def summarize(outputs: list[SequenceOutput]) -> dict:
     return doc
 
 
-def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str | None = None, split: str = "test",
-             subjects=None, align: str = "auto", floor_contact: bool | None = None, views: int | None = None,
-             progress: bool = False, log=print) -> dict:
-    """Run the model on the split of ``root`` (one dataset root or a list of them) and return the
-    JSON document (see the module docstring).
-
-    Streams are cleaned and aligned on loading
-    (:func:`totalcap.sim.preprocess.streams.load_clean_sequence`): ``align='auto'`` measures the IMU
-    lag against the ground truth,
-    ``'start'`` / ``'end'`` align the first / last frames. What was found per sequence is
-    logged and stored under ``sequences[key]['streams']``. ``floor_contact`` overrides the model's
-    ``EstimatorConfig.floor_contact`` (None: keep it).
-    """
-    from totalcap.sim.preprocess.streams import load_clean_sequence
-
-    from totalcap.estimator.pvh import PVHCache
-
+def _configured(model, calibration: str | None, floor_contact: bool | None, views: int | None, log):
+    """The model (loaded when a name or folder) with :func:`evaluate`'s overrides of its config."""
     if not isinstance(model, TotalCaptureModel):
         model = TotalCaptureModel.load(model)
     from dataclasses import replace
 
+    if calibration is not None and calibration != model.config.calibration:
+        if calibration not in ("files", "pose", "auto"):
+            raise UserError(f"--calibration must be files, pose or auto, got {calibration!r}")
+        model = replace(model, config=replace(model.config, calibration=calibration))
     if floor_contact is not None and floor_contact != model.config.floor_contact:
         model = replace(model, config=replace(model.config, floor_contact=bool(floor_contact)))
     if views is not None and views != model.config.cnn_views:
@@ -128,11 +117,37 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
                 f"trained on {trained}-view estimates (the PVH row is exact; retrain the later stages with "
                 f"`totalcap train --cnn-from MODEL` and estimator.cnn_views = {views} for the others)")
         model = replace(model, config=replace(model.config, cnn_views=int(views)))
+    return model
+
+
+def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str | None = None, split: str = "test",
+             subjects=None, align: str = "auto", floor_contact: bool | None = None, views: int | None = None,
+             progress: bool = False, log=print, calibration: str | None = None,
+             gt_ori_convention: str = "auto") -> dict:
+    """Run the model on the split of ``root`` (one dataset root or a list of them) and return the
+    JSON document (see the module docstring).
+
+    Streams are cleaned and aligned on loading
+    (:func:`totalcap.sim.preprocess.streams.load_clean_sequence`): ``align='auto'`` measures the IMU
+    lag against the ground truth,
+    ``'start'`` / ``'end'`` align the first / last frames. What was found per sequence is
+    logged and stored under ``sequences[key]['streams']``. ``floor_contact`` overrides the model's
+    ``EstimatorConfig.floor_contact`` (None: keep it). ``calibration`` overrides the inertial
+    branch's calibration source (``'files'``, ``'pose'``, ``'auto'``; see
+    :func:`totalcap.estimator.inertial.estimate_sequence`; None: the model's).
+    ``gt_ori_convention``: the bone frames of ``gt_skel_gbl_ori.txt`` (``'auto'``: detected, see
+    :func:`totalcap.sim.formats.totalcapture.load_sequence`).
+    """
+    from totalcap.sim.preprocess.streams import load_clean_sequence
+
+    from totalcap.estimator.pvh import PVHCache
+
+    model = _configured(model, calibration, floor_contact, views, log)
     roots = [root] if isinstance(root, (str, Path)) else list(root)
     outputs = []
     for r in roots:
         for ref in select_sequences(r, split, subjects):
-            seq = load_clean_sequence(r, ref.subject, ref.seq, align=align)
+            seq = load_clean_sequence(r, ref.subject, ref.seq, align=align, gt_ori_convention=gt_ori_convention)
             names = [c.name for c in (seq.cameras or [])]
             cams = parse_cameras(cameras, names) if seq.cameras else None
             out = run_sequence(model, seq, cameras=cams, cache=PVHCache(Path(r) / ".pvh_cache"), progress=progress)
@@ -145,24 +160,63 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
                 issues = seq.streams.issues()
                 if issues and log:
                     log(f"{out.key}: {seq.streams.summary()}")
+            _flag_heading(out, log)
             missing = [k for k, v in out.rows.items() if v is None]
             if missing and log:
                 log(f"{out.key}: unavailable here: {', '.join(missing)}")
             outputs.append(out)
     doc = summarize(outputs)
+    mods = _modalities(roots)
+    if mods:
+        doc["modalities"] = mods
     doc["model"] = str(model.meta.get("name", "")) or None
     doc["floor_contact"] = bool(model.config.floor_contact)
     doc["cnn_views"] = int(model.config.cnn_views)
     return doc
 
 
+def _modalities(roots) -> dict:
+    """Root -> which modality is real and which simulated, for the roots whose manifest says so
+    (``modalities``, as ``totalcap replay`` writes it); other roots are left out."""
+    from totalcap.sim.formats.totalcapture import read_manifest
+
+    out = {}
+    for r in roots:
+        mods = (read_manifest(r) or {}).get("modalities")
+        if isinstance(mods, dict):
+            out[str(r)] = {str(k): str(v) for k, v in mods.items()}
+    return out
+
+
+IMU_ROWS = ("imu", "imu_tsp", "fused_mean", "fused_dl")
+"""The rows that rest on the inertial branch's calibration."""
+
+
+def _flag_heading(out: SequenceOutput, log) -> None:
+    """Flag the inertial rows of a sequence whose IMU heading nothing observed (``info['flags']``)."""
+    imu = out.info.get("imu") or {}
+    if imu.get("calib_heading_observable") is not False:
+        return
+    rows = [r for r in IMU_ROWS if out.rows.get(r) is not None]
+    out.info["flags"] = {r: "IMU heading not observable: assumed" for r in rows}
+    if log:
+        log(f"{out.key}: the IMU heading is not observable ({imu.get('calib_heading_unobservable', 'no motion')}); "
+            f"rows {', '.join(rows)} rest on an assumed heading (flagged)")
+
+
 def print_report(doc: dict, out=print) -> None:
+    for root, mods in (doc.get("modalities") or {}).items():
+        kinds = {v: [k for k, w in mods.items() if w == v] for v in ("real", "simulated")}
+        out(f"{root}: " + "; ".join(f"{v}: {', '.join(ks)}" for v, ks in kinds.items() if ks))
     out("MPJPE (mm), 21 joints, absolute:")
     out(format_table(doc["mpjpe_mm"]))
     out("")
     out("MPJPE (mm), 21 joints, root-relative:")
     out(format_table(doc["mpjpe_rel_mm"]))
     out(f"\n{doc['frames']} frames; the 16-joint subset is in the JSON (mpjpe16_mm).")
+    flagged = {k: sorted(v["flags"]) for k, v in doc.get("sequences", {}).items() if v.get("flags")}
+    for k, rows in flagged.items():
+        out(f"flagged: {k}: {', '.join(rows)} (the IMU heading was not observable: assumed)")
 
 
 __all__ = ["evaluate", "summarize", "print_report", "select_sequences", "parse_cameras", "save_json"]

@@ -33,11 +33,23 @@ found, in this order:
    lateral axis, swinging the shank backward (towards the thigh's −X, both legs;
    see :mod:`totalcap.sim.studio.joint_limits`), and tibial twist does not move the shank's long
    axis; so ψ is the heading that makes the summed shank direction seen from the
-   thigh point backward (:func:`heading_from_knees`). Any motion with some knee
-   flexion (walking, acting, range of motion) fixes ψ, the flexion sign resolving
-   the 180° ambiguity;
+   thigh point backward (:func:`knee_headings`, per leg, over the frames where that knee
+   is bent ≥ 10°). Any motion with some knee flexion (walking, acting, range of motion)
+   fixes ψ, the flexion sign resolving the 180° ambiguity; it is taken when a leg was
+   bent for 0.5 s with a consistent direction and the two legs agree within 25°;
 4. otherwise the documented assumption that the subject faced the Xsens global
-   +X axis at calibration (ψ = ``facing``), with a warning.
+   +X axis at calibration (ψ = ``facing``), with a warning, and
+   ``info['heading_observable']`` False.
+
+Then each thigh and shank sensor's own heading (a few degrees of magnetic
+disturbance) is refined so that the knees move as hinges
+(:func:`refine_hinge_headings`), the other sensors following the legs' mean
+correction. The pose's bones come from the ground-truth orientations of the
+calibration frames, else from their ground-truth positions (:func:`pose_from_positions`:
+facing from hips and shoulders, limbs as they are), else the nominal pose. This relies
+on the internal rest-identity frames facing +X (the reader's conversion of the real
+files' bone frames, :func:`totalcap.sim.formats.totalcapture.gt_ori_to_internal`): read
+with another bone frame, "backward" is the wrong axis and ψ comes out ~90° off.
 
 Without ground truth the world's heading itself is the subject's: the pose's bones
 are ``R_z(facing) · pose`` with ``facing`` (default 0: the subject faced +X during
@@ -65,7 +77,8 @@ from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.interpolation import slerp_at
 from totalcap.sim.core.skeleton import Skeleton, forward_kinematics, local_from_global
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
-from totalcap.sim.formats.totalcapture import imu_calibration_to_internal, imu_calibration_to_vicon
+from totalcap.sim.formats.totalcapture import (bone_calibration_from_internal, bone_calibration_to_internal,
+                                               imu_calibration_to_internal, imu_calibration_to_vicon)
 
 INTERPOLATED_CHAINS: tuple[tuple[str, str], ...] = (("Hips", "Spine3"), ("Spine3", "Head"))
 """(ancestor, descendant) bone pairs: joints strictly between them are slerped."""
@@ -75,17 +88,23 @@ ROOT_FALLBACK: tuple[str, ...] = ("Spine3",)
 
 
 
-def calibration_from_vicon(q_ref: np.ndarray, q_ib: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """File-convention calibration (Vicon Y-up, ``R_bone_vicon = R_ref R_imu R_ibᵀ``, w x y z)
-    -> the internal one: ``R_ref_int = YUP_TO_ZUP R_ref``, ``R_ib_int = YUP_TO_ZUP R_ib``, so that
+def calibration_from_vicon(q_ref: np.ndarray, q_ib: np.ndarray, convention: str = "rest-identity",
+                           sensors: tuple[str, ...] = TC_SENSORS) -> tuple[np.ndarray, np.ndarray]:
+    """File-form calibration (Vicon Y-up, ``R_bone_vicon = R_ref R_imu R_ibᵀ``, w x y z, the bones in
+    the frames of ``convention``: ``'rest-identity'``, the form ``ImuSimulator.calibration()``
+    returns, or ``'tc-solved'``, the real files' and the generator's) -> the internal one:
+    ``R_ref_int = YUP_TO_ZUP R_ref``, ``R_ib_int = C_b R_ib``
+    (:func:`totalcap.sim.formats.totalcapture.bone_calibration_to_internal`), so that
     ``G = R_ref_int R_imu R_ib_intᵀ`` is the bone rotation in the Z-up frame (what
     ``load_sequence`` returns as ``calib_ref`` / ``calib_bone``)."""
-    return imu_calibration_to_internal(q_ref), imu_calibration_to_internal(q_ib)
+    return imu_calibration_to_internal(q_ref), bone_calibration_to_internal(q_ib, sensors, convention)
 
 
-def calibration_to_vicon(q_ref: np.ndarray, q_ib: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`calibration_from_vicon` (for writing calib_imu_ref / calib_imu_bone files)."""
-    return imu_calibration_to_vicon(q_ref), imu_calibration_to_vicon(q_ib)
+def calibration_to_vicon(q_ref: np.ndarray, q_ib: np.ndarray, convention: str = "rest-identity",
+                         sensors: tuple[str, ...] = TC_SENSORS) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`calibration_from_vicon` (for writing calib_imu_ref / calib_imu_bone files:
+    ``convention='tc-solved'`` beside an orientation file in the real convention)."""
+    return imu_calibration_to_vicon(q_ref), bone_calibration_from_internal(q_ib, sensors, convention)
 
 
 def _qz(psi) -> np.ndarray:
@@ -385,52 +404,230 @@ def heading_from_knees(imu_quat: np.ndarray, imu_calib: np.ndarray, pose_quat: n
     return float(-np.angle(z)), total / n, float(abs(z) / total)
 
 
+def knee_headings(imu_quat: np.ndarray, imu_calib: np.ndarray, pose_quat: np.ndarray,
+                  sensors: tuple[str, ...] = TC_SENSORS, min_bend_deg: float = 10.0) -> dict:
+    """The knee-hinge heading of each leg, from the frames where that knee is bent.
+
+    As :func:`heading_from_knees` (the shank swings backward in the thigh's frame when the knee
+    flexes), per leg and only over the frames where the horizontal swing is at least
+    ``sin(min_bend_deg)``: the window where the subject moves is found by the knee itself, and a
+    still or straight-legged stretch adds nothing.
+
+    Returns:
+        ``{'L': {...}, 'R': {...}}`` with ``psi`` (radians), ``frames`` (bent frames), ``swing``
+        (their mean horizontal swing) and ``coherence`` (``|Σ u| / Σ |u|`` over them).
+    """
+    out = {}
+    lim = np.sin(np.radians(min_bend_deg))
+    for side in ("L", "R"):
+        th, sh = sensors.index(f"{side}_UpLeg"), sensors.index(f"{side}_LowLeg")
+        Hth = cv.quat_mul(imu_quat[:, th], cv.quat_conj(imu_calib[th]))
+        Hsh = cv.quat_mul(imu_quat[:, sh], cv.quat_conj(imu_calib[sh]))
+        u = cv.quat_rotate(cv.quat_mul(cv.quat_conj(Hth), Hsh), np.array([0.0, 0.0, -1.0]))
+        u = u[np.isfinite(u).all(-1)]
+        uc = u[:, 0] + 1j * u[:, 1]
+        uc = uc[np.abs(uc) >= lim]
+        a = -cv.quat_rotate(pose_quat[th], np.array([1.0, 0.0, 0.0]))
+        z = np.conj(a[0] + 1j * a[1]) * uc.sum()
+        tot = float(np.abs(uc).sum())
+        out[side] = dict(psi=float(-np.angle(z)) if tot else 0.0, frames=int(len(uc)),
+                         swing=float(np.abs(uc).mean()) if len(uc) else 0.0,
+                         coherence=float(abs(z) / tot) if tot else 0.0)
+    return out
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _knee_heading(imu_motion, m_calib, pose_quat, sensors, fps: float, info: dict,
+                  min_seconds: float = 0.5, min_coherence: float = 0.7, max_disagree_deg: float = 25.0):
+    """ψ from :func:`knee_headings` when it is observable, else None (``info`` says why).
+
+    A leg counts when its knee was bent ≥ 10° for ``min_seconds`` with a swing direction
+    ``min_coherence`` consistent; with both legs counting they must agree within
+    ``max_disagree_deg`` (their half difference is reported as ``heading_uncertainty_deg``).
+    """
+    legs = knee_headings(imu_motion, m_calib, pose_quat, sensors)
+    info["knee_legs"] = {s: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in d.items()}
+                         for s, d in legs.items()}
+    ok = {s: d for s, d in legs.items() if d["frames"] >= min_seconds * fps and d["coherence"] >= min_coherence}
+    if not ok:
+        info["heading_unobservable"] = (f"no knee was bent ≥ 10° for {min_seconds:g} s with a consistent swing "
+                                        f"direction (coherence ≥ {min_coherence:g})")
+        return None
+    if len(ok) == 2:
+        diff = float(np.degrees(abs(_wrap(ok["L"]["psi"] - ok["R"]["psi"]))))
+        info["knee_legs_disagree_deg"] = round(diff, 2)
+        if diff > max_disagree_deg:
+            info["heading_unobservable"] = f"the two knees disagree on the heading by {diff:.0f}°"
+            return None
+        info["heading_uncertainty_deg"] = round(diff / 2, 2)
+    w = np.array([d["swing"] * d["frames"] * d["coherence"] for d in ok.values()])
+    z = (w * np.exp(1j * np.array([d["psi"] for d in ok.values()]))).sum()
+    return float(np.angle(z))
+
+
+HINGES: tuple[tuple[str, str, tuple[float, float, float], tuple[float, float, float]], ...] = (
+    ("L_UpLeg", "L_LowLeg", (0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    ("R_UpLeg", "R_LowLeg", (0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+)
+"""(parent sensor, child sensor, the child bone's long axis, the hinge axis) of the joints
+:func:`refine_hinge_headings` uses, in the parent's bone frame (internal, rest = I: the frame the
+calibration pose gives, facing +X): the knee flexes about the thigh's lateral axis Y, tibial
+rotation (about the shank's long axis) free. The elbow is not used: its axis in the upper arm's
+frame depends on the arm's twist in the calibration pose, and measured on the simulated set
+(acting, freestyle) it did not behave as a hinge about any fixed axis; the shoulders and hips are
+ball joints."""
+
+
+def _swing_vectors(L: np.ndarray, long_axis: np.ndarray) -> np.ndarray:
+    """Rotation vectors of the swing part of ``L = swing ⊗ twist`` (twist about ``long_axis``)."""
+    p = (L[..., 1:] @ long_axis)[..., None] * long_axis
+    twist = cv.quat_normalize(np.concatenate([L[..., :1], p], -1))
+    return cv.quat_to_rotvec(cv.quat_mul(L, cv.quat_conj(twist)))
+
+
+def _hinge_cost(M, m_calib, pose_quat, psi, ip: int, ic: int, axis, hinge, e_p: np.ndarray,
+                e_c: np.ndarray) -> np.ndarray:
+    """``(len(e_p), len(e_c))`` RMS swing (radians) off the ``hinge`` axis of the joint between sensors
+    ``ip`` and ``ic`` over the frames of ``M (N, S, 4)``, their headings turned by ``e_p`` / ``e_c``."""
+    a, off = np.array(axis), np.cross(axis, hinge)
+
+    def bones(i, e):                                    # (E, N, 4): G_i for every candidate offset
+        qz = _qz(psi[i] + e)[:, None]
+        H = cv.quat_mul(M[:, i], cv.quat_conj(m_calib[i]))
+        return cv.quat_mul(cv.quat_mul(cv.quat_mul(qz, H[None]), cv.quat_conj(qz)), pose_quat[i])
+
+    Gp, Gc = bones(ip, e_p), bones(ic, e_c)
+    r = np.stack([(_swing_vectors(cv.quat_mul(cv.quat_conj(g)[None], Gc), a) @ off) for g in Gp])
+    return np.sqrt(np.mean(r ** 2, axis=-1))
+
+
+def refine_hinge_headings(imu_motion: np.ndarray, m_calib: np.ndarray, pose_quat: np.ndarray, psi: np.ndarray,
+                          sensors: tuple[str, ...] = TC_SENSORS, span_deg: float = 10.0, step_deg: float = 0.5,
+                          max_frames: int = 3000, max_residual_deg: float = 3.0,
+                          min_gain: float = 0.12) -> tuple[np.ndarray, dict]:
+    """Per-sensor headings ``psi (S,)`` refined on the knees (magnetic disturbance turns each
+    sensor's global frame by a few degrees).
+
+    With ``G_s(t) = R_z(ψ_s) M_s(t) M_c,sᵀ R_z(−ψ_s) G_c,s`` (the mount fitted to the calibration
+    pose), a heading error of one sensor of a hinge joint mixes the joint's flexion into a swing
+    about another axis: both sensors' headings are searched within ``±span_deg`` for the smallest
+    RMS swing off the hinge axis (:data:`HINGES`; a grid of ``step_deg``, then a tenth of it). The
+    change is taken (``used``) only where the joint then moves as a hinge (best residual at most
+    ``max_residual_deg``) and markedly more so than before (down by ``min_gain``): a joint whose
+    off-hinge swing is its own (a knee that is not quite a hinge) leaves its sensors as they were.
+    Returns the refined ``psi`` and per joint ``{'parent_deg', 'child_deg', 'residual_deg',
+    'residual_at_start_deg', 'used'}`` (RMS off-hinge swing, degrees).
+    """
+    psi = np.array(psi, float)
+    step = max(1, len(imu_motion) // max_frames)
+    M = np.asarray(imu_motion, float)[::step]
+    M = M[np.isfinite(M).all((1, 2))]
+    report = {}
+    for par, chi, axis, hinge in HINGES:
+        ip, ic = sensors.index(par), sensors.index(chi)
+        c0 = _hinge_cost(M, m_calib, pose_quat, psi, ip, ic, axis, hinge, np.zeros(1), np.zeros(1))[0, 0]
+        e_p = e_c = 0.0
+        for span, stp in ((span_deg, step_deg), (step_deg, step_deg / 10)):   # a grid, then a finer one
+            gp = e_p + np.radians(np.arange(-span, span + 1e-9, stp))
+            gc = e_c + np.radians(np.arange(-span, span + 1e-9, stp))
+            cost = _hinge_cost(M, m_calib, pose_quat, psi, ip, ic, axis, hinge, gp, gc)
+            k = np.unravel_index(np.argmin(cost), cost.shape)
+            e_p, e_c, best = gp[k[0]], gc[k[1]], cost[k]
+        used = bool(np.degrees(best) <= max_residual_deg and best <= (1.0 - min_gain) * c0)
+        report[f"{par}-{chi}"] = dict(parent_deg=round(float(np.degrees(e_p)), 2),
+                                      child_deg=round(float(np.degrees(e_c)), 2),
+                                      residual_deg=round(float(np.degrees(best)), 3),
+                                      residual_at_start_deg=round(float(np.degrees(c0)), 3), used=used)
+        if used:
+            psi[ip] += e_p
+            psi[ic] += e_c
+    return psi, report
+
+
+_POSE_SEGMENTS: dict[str, tuple[str, str]] = {
+    "Head": ("Neck", "Head"), "Spine3": ("Spine3", "Neck"),
+    **{f"{side}{b}": (f"{side}{j0}", f"{side}{j1}") for side in ("Left", "Right") for b, j0, j1 in (
+        ("Arm", "Arm", "ForeArm"), ("ForeArm", "ForeArm", "Hand"), ("UpLeg", "UpLeg", "Leg"), ("Leg", "Leg", "Foot"),
+        ("Foot", "Leg", "Foot"))},
+}
+"""bone -> the two joints whose direction :func:`pose_from_positions` measures it by (a foot: its shank)."""
+
+
+def pose_from_positions(gt_pos: np.ndarray, sensors: tuple[str, ...] = TC_SENSORS,
+                        sensor_bone: dict[str, str] = SENSOR_BONE) -> tuple[np.ndarray, float]:
+    """Bone rotations ``(S, 4)`` (internal, rest = I) of a calibration pose seen only as joint
+    positions ``gt_pos (N, 21, 3)`` (the mean over the frames), turned back to face +X, and the
+    facing (radians about Z): the pose is ``R_z(facing) · returned``, as :func:`calibrate_from_pose`'s
+    ``pose`` and ``facing``.
+
+    The facing is the horizontal direction perpendicular to the hips (RightUpLeg → LeftUpLeg)
+    and shoulders (RightArm → LeftArm); each bone is the facing turn followed by the shortest
+    rotation taking its rest direction (:func:`totalcap.sim.core.topology.tc_skeleton`) onto its
+    measured one (its twist about its own axis is the facing's). Feet follow their shank, the
+    pelvis the facing alone.
+    """
+    from totalcap.sim.core.topology import tc_skeleton
+
+    P = np.nanmean(np.asarray(gt_pos, float), axis=0)
+    J = {n: i for i, n in enumerate(TC_JOINTS)}
+    left = P[J["LeftUpLeg"]] - P[J["RightUpLeg"]] + P[J["LeftArm"]] - P[J["RightArm"]]
+    facing = float(np.arctan2(-left[0], left[1]))
+    qf = _qz(facing)
+    rest = tc_skeleton().rest_positions()
+    out = np.tile(qf, (len(sensors), 1))
+    for i, s in enumerate(sensors):
+        seg = _POSE_SEGMENTS.get(sensor_bone[s])
+        if seg is None:                                   # the pelvis: the facing alone
+            continue
+        d0 = cv.quat_rotate(qf, rest[J[seg[1]]] - rest[J[seg[0]]])
+        out[i] = cv.quat_mul(_shortest_arc(d0, P[J[seg[1]]] - P[J[seg[0]]]), qf)
+    return cv.quat_canonical(cv.quat_mul(cv.quat_conj(qf), out)), facing
+
+
+def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (w x y z) taking direction ``a`` onto direction ``b``."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.array([1.0, 0, 0, 0])
+    return cv.axis_angle_to_quat(axis / s, np.array(np.arctan2(s, float(a @ b))))
+
+
 def _calibrate(imu_calib: np.ndarray, bone_calib: np.ndarray | None = None, pose="tpose", heading=None,
                imu_motion: np.ndarray | None = None, sensors: tuple[str, ...] = TC_SENSORS, facing: float = 0.0,
-               min_contrast: float = 0.005, min_flexion: float = 0.05, min_coherence: float = 0.5) -> dict:
-    """:func:`calibrate_from_pose` returning a dict with the heading method and diagnostics."""
+               min_contrast: float = 0.005, fps: float = 60.0, refine: bool = True) -> dict:
+    """:func:`calibrate_from_pose` returning a dict with the heading method and diagnostics.
+
+    ``refine`` (with ``imu_motion`` and an observed heading): the thigh and shank sensors' headings
+    refined on the knees (:func:`refine_hinge_headings`), the other sensors turned by their mean
+    correction. ``info['heading_observable']`` is False when nothing fixed ψ (``'assumed'``);
+    the residual (how still the hold was, or the fit to static ground truth) cannot see a heading
+    error (``info['residual_sees_heading']``: False), the hinges' off-axis swing can
+    (``info['hinge_refinement']``)."""
     imu_calib = np.asarray(imu_calib, float)
     S = len(sensors)
     if imu_calib.ndim != 3 or imu_calib.shape[1:] != (S, 4):
         raise ValueError(f"imu_quat_calib must be (N, {S}, 4), got {imu_calib.shape}")
     info: dict = {}
-    if bone_calib is not None:
-        bone_calib = np.asarray(bone_calib, float)
-        if bone_calib.shape != imu_calib.shape:
-            raise ValueError(f"bone_quat_calib {bone_calib.shape} must match imu_quat_calib {imu_calib.shape}")
-        pose_quat = _quat_mean(bone_calib)
-        info["pose"] = "ground truth"
-    elif isinstance(pose, str):
-        pose_quat = calibration_pose(pose, sensors)
-        info["pose"] = pose
-    else:
-        pose_quat = cv.quat_normalize(np.asarray(pose, float))
-        info["pose"] = "given"
-    if bone_calib is None:
-        pose_quat = cv.quat_mul(_qz(facing), pose_quat)
-        info["facing_rad"] = float(facing)
+    pose_quat = _calibration_pose_quat(bone_calib, imu_calib, pose, facing, sensors, info)
     m_calib = _quat_mean(imu_calib)                                     # (S, 4)
-    psi = None
-    if heading is not None:
-        psi, info["heading_method"] = float(heading), "given"
-    if psi is None and bone_calib is not None:
-        p, contrast = heading_from_gt(imu_calib, bone_calib)
-        info["gt_contrast"] = contrast
-        if contrast >= min_contrast:
-            psi, info["heading_method"] = p, "ground truth of the calibration frames"
-    if psi is None and imu_motion is not None:
-        p, flex, coh = heading_from_knees(np.asarray(imu_motion, float), m_calib, pose_quat, sensors)
-        info["knee_swing"], info["knee_coherence"] = flex, coh
-        if flex >= min_flexion and coh >= min_coherence:
-            psi, info["heading_method"] = p, "knee hinge axis"
-    if psi is None:
-        psi, info["heading_method"] = facing, "assumed: subject faced Xsens global +X at calibration"
-        warnings.warn("IMU calibration: the heading between the Xsens global frame and the world is not observable "
-                      "from a static pose and no motion/ground truth fixed it; assuming the subject faced the "
-                      "Xsens global +X axis during calibration", stacklevel=3)
-    qz = _qz(psi)
+    psi = _find_heading(imu_calib, bone_calib, pose_quat, m_calib, heading, imu_motion, sensors, facing,
+                              min_contrast, fps, info)
+    psis = np.full(S, psi)
+    if refine and imu_motion is not None and not info["heading_method"].startswith("assumed") \
+            and all(x in sensors for h in HINGES for x in h[:2]):
+        psis, info["hinge_refinement"] = refine_hinge_headings(imu_motion, m_calib, pose_quat, psis, sensors)
+        legs = [sensors.index(x) for h in HINGES for x in h[:2]]
+        others = [i for i in range(S) if i not in legs]
+        psis[others] += float(np.mean(psis[legs] - psi))
+        info["sensor_heading_deg"] = {s_: round(float(np.degrees(_wrap(p_ - psi))), 2) for s_, p_ in zip(sensors, psis)}
+    qz = _qz(psis)                                                      # (S, 4)
     if bone_calib is not None:
-        # mount per sensor: rotation average over the frames of G_tᵀ R_z(ψ) M_t
+        # mount per sensor: rotation average over the frames of G_tᵀ R_z(ψ_s) M_t
         q_b = _quat_mean(cv.quat_mul(cv.quat_conj(bone_calib), cv.quat_mul(qz, imu_calib)))
         pred = cv.quat_mul(cv.quat_mul(qz, imu_calib), cv.quat_conj(q_b))
         res = cv.quat_angle(pred, bone_calib)
@@ -440,10 +637,54 @@ def _calibrate(imu_calib: np.ndarray, bone_calib: np.ndarray | None = None, pose
     ok = np.isfinite(res)
     residual = np.degrees(np.sqrt((np.where(ok, res, 0.0) ** 2).sum(0) / np.maximum(ok.sum(0), 1)))
     residual[~ok.any(0)] = np.nan                                          # a sensor without data
-    q_ref = np.tile(qz, (S, 1))
-    q_ib = cv.quat_canonical(q_b)
     info["heading_rad"] = psi
-    return dict(q_ref=q_ref, q_ib=q_ib, residual_deg=residual, info=info)
+    info["heading_observable"] = not info["heading_method"].startswith("assumed")
+    info["residual_sees_heading"] = False
+    return dict(q_ref=qz, q_ib=cv.quat_canonical(q_b), residual_deg=residual, info=info)
+
+
+def _calibration_pose_quat(bone_calib, imu_calib, pose, facing: float, sensors, info: dict) -> np.ndarray:
+    """``(S, 4)`` bone rotations of the calibration pose for :func:`_calibrate` (``info['pose']`` says whence)."""
+    if bone_calib is not None:
+        bone_calib = np.asarray(bone_calib, float)
+        if bone_calib.shape != imu_calib.shape:
+            raise ValueError(f"bone_quat_calib {bone_calib.shape} must match imu_quat_calib {imu_calib.shape}")
+        info["pose"] = "ground truth"
+        return _quat_mean(bone_calib)
+    if isinstance(pose, str):
+        pose_quat = calibration_pose(pose, sensors)
+        info["pose"] = pose
+    else:
+        pose_quat = cv.quat_normalize(np.asarray(pose, float))
+        info["pose"] = "given"
+    info["facing_rad"] = float(facing)
+    return cv.quat_mul(_qz(facing), pose_quat)
+
+
+def _find_heading(imu_calib, bone_calib, pose_quat, m_calib, heading, imu_motion, sensors, facing: float,
+                  min_contrast: float, fps: float, info: dict) -> float:
+    """ψ by the module's order: given, ground truth of moving calibration frames, the knees, assumed."""
+    if heading is not None:
+        info["heading_method"] = "given"
+        return float(heading)
+    if bone_calib is not None:
+        p, contrast = heading_from_gt(imu_calib, bone_calib)
+        info["gt_contrast"] = contrast
+        if contrast >= min_contrast:
+            info["heading_method"] = "ground truth of the calibration frames"
+            return p
+    if imu_motion is not None:
+        imu_motion = np.asarray(imu_motion, float)
+        _, info["knee_swing"], info["knee_coherence"] = heading_from_knees(imu_motion, m_calib, pose_quat, sensors)
+        p = _knee_heading(imu_motion, m_calib, pose_quat, sensors, fps, info)
+        if p is not None:
+            info["heading_method"] = "knee hinge axis"
+            return p
+    info["heading_method"] = "assumed: subject faced Xsens global +X at calibration"
+    warnings.warn("IMU calibration: the heading between the Xsens global frame and the world is not observable "
+                  "from a static pose and no motion/ground truth fixed it; assuming the subject faced the "
+                  "Xsens global +X axis during calibration", stacklevel=4)
+    return float(facing)
 
 
 def calibrate_from_pose(imu_quat_calib: np.ndarray, bone_quat_calib: np.ndarray | None = None,
@@ -608,7 +849,7 @@ def _imu_streams(seq) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]
 
 
 def _sequence_calibration(seq, filled: np.ndarray, calib: slice, calibration: str, pose, heading, facing,
-                          info: dict):
+                          info: dict, acc: np.ndarray | None = None, fps: float = 60.0):
     """``(q_ref, q_ib, residual_deg or None)`` for :func:`estimate_sequence`'s ``calibration``
     rule, from the files (checked against the ground truth of the ``calib`` frames when there is
     one) or estimated from the pose; what was done goes into ``info``."""
@@ -633,7 +874,11 @@ def _sequence_calibration(seq, filled: np.ndarray, calib: slice, calibration: st
         return q_ref, q_ib, None
     if calibration in ("pose", "auto"):
         gt_calib = None if gt_ori is None else np.asarray(gt_ori, float)[calib][:, bones]
-        r = _calibrate(filled[calib], gt_calib, pose, heading, imu_motion=filled, facing=facing)
+        gt_pos = getattr(seq, "gt_pos", None)
+        if gt_calib is None and gt_pos is not None and np.isfinite(np.asarray(gt_pos, float)[calib]).any():
+            pose, facing = pose_from_positions(np.asarray(gt_pos, float)[calib])    # (a): facing and limbs
+            info["calib_pose_from"] = "ground-truth positions of the calibration frames"
+        r = _calibrate(filled[calib], gt_calib, pose, heading, imu_motion=filled, facing=facing, fps=fps)
         info["calibration"] = f"estimated from the first {calib.stop} frames"
         info.update({f"calib_{k}": v for k, v in r["info"].items()})
         return r["q_ref"], r["q_ib"], r["residual_deg"]
@@ -695,7 +940,8 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
     if getattr(seq, "streams", None) is not None:
         info["streams"] = seq.streams.to_dict()
     filled, lost = fill_gaps(quat, valid, acc, drop_repeats=drop_repeats)
-    q_ref, q_ib, residual = _sequence_calibration(seq, filled, calib, calibration, pose, heading, facing, info)
+    q_ref, q_ib, residual = _sequence_calibration(seq, filled, calib, calibration, pose, heading, facing, info,
+                                                  acc, fps)
     if skeleton is not None:
         skel, info["bone_lengths"] = skeleton, "given"
     else:

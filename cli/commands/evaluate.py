@@ -20,6 +20,13 @@ def add_arguments(p):
     p.add_argument("--views", type=opt.integer(1, 8, "a number of views (1, 2, 4 or 8)"), metavar="V",
                    help="average the CNN over V symmetric views of each volume: 1, 2, 4 or 8 (default: the "
                         "model's, 1); slower, see the README")
+    p.add_argument("--calibration", choices=("files", "pose", "auto"),
+                   help="IMU calibration: files (calib_imu_ref/bone), pose (estimated from the recording: "
+                        "calibration pose, ground-truth facing, joint axes; no files needed) or auto (files when "
+                        "present, else pose); default: the model's, auto")
+    p.add_argument("--gt-ori-convention", default="auto", choices=("auto", "rest-identity", "tc-solved"),
+                   help="bone frames of gt_skel_gbl_ori.txt: auto (detected from its first second, warning when "
+                        "it contradicts the manifest), tc-solved (the real files') or rest-identity")
     p.add_argument("--json", type=opt.text, metavar="FILE", help="also write the results as JSON")
     p.add_argument("--quiet", action="store_true")
 
@@ -37,7 +44,8 @@ def run(args) -> int:
     subjects = args.subjects.split(",") if args.subjects else None
     doc = evaluate(args.data, args.model, cameras=args.cameras, split=args.split, subjects=subjects, align=args.align,
                    floor_contact=None if args.floor_contact is None else args.floor_contact == "on",
-                   views=args.views, progress=not args.quiet, log=None if args.quiet else print)
+                   views=args.views, progress=not args.quiet, log=None if args.quiet else print,
+                   calibration=args.calibration, gt_ori_convention=args.gt_ori_convention)
     print_report(doc)
     if args.json:
         import json

@@ -3,21 +3,27 @@
 The file conventions (FORMATS.md) are converted **here and nowhere else**:
 
 * ``gt_skel_gbl_pos.txt``: inches, Vicon **Y up**  <->  metres, Z up (``YUP_TO_ZUP``).
-* ``gt_skel_gbl_ori.txt``: each joint's global rotation in the Vicon Y-up frame with the
-  rest pose the identity, quaternion order ``'xyzw'`` (default) or ``'wxyz'`` (a reader
-  option; FORMATS.md marks it unconfirmed)  <->  w x y z in the internal Z-up frame,
-  ``R_int = YUP_TO_ZUP @ R_vicon @ ZUP_TO_YUP`` (rest = identity in both frames).
-  The default order comes from ``manifest.json`` (``gt_ori_quat_order``) when present,
-  else ``'xyzw'`` (what the simulator writes, and what one check of S1 walking1 against
-  the IMUs found right for the real files).
+* ``gt_skel_gbl_ori.txt``: each joint's global rotation in the Vicon Y-up frame, quaternion
+  order ``'xyzw'`` (default) or ``'wxyz'`` (a reader option; FORMATS.md marks it unconfirmed),
+  bone frames of one of :data:`GT_ORI_CONVENTIONS`  <->  w x y z in the internal Z-up frame
+  with rest = identity, ``R_int = YUP_TO_ZUP @ R_file @ C_bᵀ`` (:func:`gt_ori_to_internal`).
+  ``'tc-solved'`` (the real files, and what the generator writes): ``C_b`` is the bone's frame in
+  the solved skeleton's rest pose (:func:`gt_rest_frames`: X to the subject's right, Y backward,
+  Z down for straight bones); ``'rest-identity'``: ``C_b = YUP_TO_ZUP``. The reader detects the
+  convention from the file's first second (:func:`detect_gt_ori_convention`), checks it against
+  ``manifest.json`` (``gt_ori_convention``; a manifest without it means ``'rest-identity'``) and
+  warns naming the file when they differ. The default order comes from ``manifest.json``
+  (``gt_ori_quat_order``) when present, else ``'xyzw'`` (what the simulator writes, and what a
+  check of a real recording against its IMUs found right).
 * ``*.sensors``: quaternion w x y z (sensor -> Xsens global, Z up), acceleration m/s²
   in the sensor frame with gravity, gyro rad/s, magnetometer normalised; no conversion.
 * ``*_calib_imu_ref.txt`` / ``*_calib_imu_bone.txt``: ``Name x y z w`` (scalar last) in
   the Vicon frame: ``R_bone_vicon = R_ref @ R_imu @ R_ib.T``. :func:`read_imu_calibration`
   returns the file's rotations (w x y z, Vicon frame); :func:`load_sequence` converts them to
-  the internal frame with :func:`imu_calibration_to_internal` (``R_ref_int = YUP_TO_ZUP @ R_ref``,
-  ``R_ib_int = YUP_TO_ZUP @ R_ib``; :func:`imu_calibration_to_vicon` is the inverse) so
-  that ``R_bone_int = R_ref_int @ R_imu @ R_ib_int.T`` gives :attr:`Sequence.gt_ori`.
+  the internal frame (``R_ref_int = YUP_TO_ZUP @ R_ref`` by :func:`imu_calibration_to_internal`,
+  ``R_ib_int = C_b @ R_ib`` by :func:`bone_calibration_to_internal`, the bone frames of the
+  orientation file's convention; ``*_from_internal`` / :func:`imu_calibration_to_vicon` are the
+  inverses) so that ``R_bone_int = R_ref_int @ R_imu @ R_ib_int.T`` gives :attr:`Sequence.gt_ori`.
 * ``calibration.cal``: :func:`totalcap.sim.formats.calibration.read_calibration` (cameras in the
   internal frame). Matte videos: :mod:`totalcap.sim.formats.mattes`. File names:
   :mod:`totalcap.sim.formats.layout`.
@@ -34,6 +40,7 @@ temporary file.
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,7 +49,7 @@ import numpy as np
 from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.camera import Camera
 from totalcap.sim.core.errors import FormatError, atomic_path
-from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
+from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
 from totalcap.sim.formats import layout
 from totalcap.sim.formats import text as tx
 from totalcap.sim.formats.alignment import Alignment, align_streams
@@ -88,6 +95,180 @@ def imu_calibration_to_internal(q: np.ndarray) -> np.ndarray:
 def imu_calibration_to_vicon(q: np.ndarray) -> np.ndarray:
     """Inverse of :func:`imu_calibration_to_internal` (``ZUP_TO_YUP · R``)."""
     return cv.quat_mul(cv.quat_conj(_Q_Y2Z), q)
+
+
+# ---------------------------------------------------------------------------
+# Bone-frame convention of gt_skel_gbl_ori.txt
+# ---------------------------------------------------------------------------
+GT_ORI_CONVENTIONS = ("tc-solved", "rest-identity")
+"""Bone-frame conventions of ``gt_skel_gbl_ori.txt``: ``'tc-solved'`` (the real files: each bone's
+rotation maps its solved-skeleton rest frame, :func:`gt_rest_frames`, to the Vicon world) and
+``'rest-identity'`` (the bone frame is the Vicon world's axes in the rest pose)."""
+DEFAULT_GT_ORI_CONVENTION = "tc-solved"
+MANIFEST_CONVENTION_KEY = "gt_ori_convention"
+"""Key of ``manifest.json`` naming the bone-frame convention of ``gt_skel_gbl_ori.txt``; a manifest
+without it (an older generator) means ``'rest-identity'``."""
+
+# bone -> (the axis, in the bone's own frame, that points to its child joint, that child or None).
+# Without a child among the 21 joints the direction is the one from the parent to the joint.
+_REST_CHILD_AXIS: dict[str, tuple[tuple[float, float, float], str | None]] = {
+    **{b: ((0.0, 0.0, -1.0), c) for b, c in (("Hips", "Spine"), ("Spine", "Spine1"), ("Spine1", "Spine2"),
+                                             ("Spine2", "Spine3"), ("Spine3", "Neck"), ("Neck", "Head"),
+                                             ("Head", None))},
+    **{f"{s}{b}": ((0.0, 0.0, 1.0), f"{s}{c}") for s in ("Right", "Left")
+       for b, c in (("UpLeg", "Leg"), ("Leg", "Foot"))},
+    **{f"Right{b}": ((1.0, 0.0, 0.0), c and f"Right{c}") for b, c in
+       (("Shoulder", "Arm"), ("Arm", "ForeArm"), ("ForeArm", "Hand"), ("Hand", None))},
+    **{f"Left{b}": ((-1.0, 0.0, 0.0), c and f"Left{c}") for b, c in
+       (("Shoulder", "Arm"), ("Arm", "ForeArm"), ("ForeArm", "Hand"), ("Hand", None))},
+}
+_FORWARD = np.array([1.0, 0.0, 0.0])   # the rest pose faces +X (internal frame; topology.default_skeleton)
+_DEFAULT_REST: list[np.ndarray] = []   # gt_rest_frames() of the default skeleton, computed once
+_UPRIGHT_BONES = ("Hips", "Spine", "Spine1", "Spine2", "Spine3", "RightUpLeg", "RightLeg", "LeftUpLeg", "LeftLeg")
+
+
+def _check_convention(convention: str, allow_auto: bool = False) -> str:
+    c = str(convention).lower()
+    ok = GT_ORI_CONVENTIONS + (("auto",) if allow_auto else ())
+    if c not in ok:
+        raise ValueError(f"gt_skel_gbl_ori convention must be one of {ok}, got {convention!r}")
+    return c
+
+
+def gt_rest_frames(skeleton=None) -> np.ndarray:
+    """Each bone's own frame in the rest pose of the solved skeleton: ``(21, 4)`` w x y z, bone frame
+    -> internal world, :data:`TC_JOINTS` order (the ``'tc-solved'`` convention).
+
+    Derived from ``skeleton``'s rest pose (a :class:`~totalcap.sim.core.skeleton.Skeleton` holding the
+    21 joints, rest facing +X; default :func:`totalcap.sim.core.topology.tc_skeleton`): the bone
+    axis of :data:`_REST_CHILD_AXIS` (−Z for the spine bones, neck and head, +Z for the legs, +X for
+    the right arm bones, −X for the left ones; FORMATS.md) points to the child joint, and the bone's
+    −Y axis points forward, made orthogonal to that direction. The feet take their shank's frame.
+    For a rest pose with straight, axis-aligned bones (the default skeletons) every bone gets the
+    same frame: X to the subject's right, Y backward, Z down (the solved BVH's axes)."""
+    from totalcap.sim.core.topology import tc_skeleton
+
+    if skeleton is None:
+        if _DEFAULT_REST:
+            return _DEFAULT_REST[0].copy()
+        _DEFAULT_REST.append(gt_rest_frames(tc_skeleton()))
+        return _DEFAULT_REST[0].copy()
+    sk = skeleton
+    rest = sk.rest_positions()
+    out = np.empty((len(TC_JOINTS), 4))
+    for i, b in enumerate(TC_JOINTS):
+        if b not in _REST_CHILD_AXIS:                       # the feet: their parent's (the shank's) frame
+            out[i] = out[TC_JOINTS.index(TC_PARENTS[b])]
+            continue
+        axis, child = _REST_CHILD_AXIS[b]
+        j = sk.index(b)
+        d = rest[sk.index(child)] - rest[j] if child else rest[j] - rest[sk.index(TC_PARENTS[b])]
+        d = d / np.linalg.norm(d)
+        f = _FORWARD - (_FORWARD @ d) * d
+        f = f / np.linalg.norm(f)
+        a, r = np.array(axis), np.array([0.0, -1.0, 0.0])
+        world = np.stack([d, f, np.cross(d, f)], axis=1)
+        bone = np.stack([a, r, np.cross(a, r)], axis=1)
+        out[i] = cv.mat_to_quat(world @ bone.T)
+    return cv.quat_canonical(out)
+
+
+def _rest_frames_vicon(convention: str, skeleton=None) -> np.ndarray:
+    """``(21, 4)``: the bone frames at rest, internal world (``YUP_TO_ZUP`` for ``'rest-identity'``)."""
+    if _check_convention(convention) == "rest-identity":
+        return np.tile(_Q_Y2Z, (len(TC_JOINTS), 1))
+    return gt_rest_frames(skeleton)
+
+
+def gt_ori_to_internal(q: np.ndarray, convention: str = DEFAULT_GT_ORI_CONVENTION, skeleton=None) -> np.ndarray:
+    """Bone rotations ``(..., 21, 4)`` w x y z as ``gt_skel_gbl_ori.txt`` holds them (Vicon Y-up world,
+    bone frames of ``convention``) -> the internal Z-up frame with rest = identity:
+    ``G = YUP_TO_ZUP · R_file · C_bᵀ`` with ``C_b`` the bone's rest frame (:func:`gt_rest_frames`;
+    ``YUP_TO_ZUP`` under ``'rest-identity'``). ``skeleton``: whose rest pose defines ``C_b``."""
+    if _check_convention(convention) == "rest-identity":
+        return vicon_to_internal_quat(q)
+    return cv.quat_mul(cv.quat_mul(_Q_Y2Z, q), cv.quat_conj(gt_rest_frames(skeleton)))
+
+
+def gt_ori_from_internal(quat: np.ndarray, convention: str = DEFAULT_GT_ORI_CONVENTION, skeleton=None) -> np.ndarray:
+    """Inverse of :func:`gt_ori_to_internal`: internal rest-identity ``(..., 21, 4)`` -> the file's."""
+    if _check_convention(convention) == "rest-identity":
+        return internal_to_vicon_quat(quat)
+    return cv.quat_mul(cv.quat_conj(_Q_Y2Z), cv.quat_mul(quat, gt_rest_frames(skeleton)))
+
+
+def bone_calibration_to_internal(q_ib: np.ndarray, names: tuple[str, ...] = TC_SENSORS,
+                                 convention: str = DEFAULT_GT_ORI_CONVENTION, skeleton=None) -> np.ndarray:
+    """``calib_imu_bone`` rotations ``(S, 4)`` as the file holds them (``R_ib`` of
+    ``R_bone_file = R_ref R_imu R_ibᵀ``, bone frames of ``convention``) -> the internal ``C_b · R_ib``
+    (sensor -> rest-identity bone frame, internal axes), so that ``R_ref_int R_imu R_ib_intᵀ`` is the
+    internal bone rotation. Sensors not in :data:`SENSOR_BONE` keep ``YUP_TO_ZUP · R_ib``."""
+    C = _rest_frames_vicon(convention, skeleton)
+    idx = [TC_JOINTS.index(SENSOR_BONE[n]) if n in SENSOR_BONE else None for n in names]
+    Cs = np.array([C[i] if i is not None else _Q_Y2Z for i in idx])
+    return cv.quat_mul(Cs, q_ib)
+
+
+def bone_calibration_from_internal(q_ib: np.ndarray, names: tuple[str, ...] = TC_SENSORS,
+                                   convention: str = DEFAULT_GT_ORI_CONVENTION, skeleton=None) -> np.ndarray:
+    """Inverse of :func:`bone_calibration_to_internal` (what a ``calib_imu_bone`` file holds)."""
+    C = _rest_frames_vicon(convention, skeleton)
+    idx = [TC_JOINTS.index(SENSOR_BONE[n]) if n in SENSOR_BONE else None for n in names]
+    Cs = np.array([C[i] if i is not None else _Q_Y2Z for i in idx])
+    return cv.quat_mul(cv.quat_conj(Cs), q_ib)
+
+
+def gt_ori_uprightness(q_file: np.ndarray, convention: str, skeleton=None) -> float:
+    """How upright the spine and leg bones stand when ``q_file (T, 21, 4)`` (w x y z, Vicon) is read
+    as ``convention``: the median over frames and those bones of ``ẑ · G ẑ`` (internal frame,
+    rest = identity). About 1 for a standing subject read in the right convention, about 0 in
+    the other (the two differ by ~90° about a horizontal axis)."""
+    G = gt_ori_to_internal(q_file, convention, skeleton)[:, [TC_JOINTS.index(b) for b in _UPRIGHT_BONES]]
+    up = cv.quat_rotate(G, np.array([0.0, 0.0, 1.0]))[..., 2]
+    up = up[np.isfinite(up)]
+    return float(np.median(up)) if up.size else float("nan")
+
+
+def detect_gt_ori_convention(q_file: np.ndarray, frames: int = 60, skeleton=None) -> tuple[str | None, dict]:
+    """The bone-frame convention a ``gt_skel_gbl_ori.txt`` (``q_file (T, 21, 4)`` w x y z, Vicon) was
+    written in, from its first ``frames`` frames (the real recordings' T-pose; any standing pose
+    works): the convention under which the spine and legs stand upright
+    (:func:`gt_ori_uprightness` ≥ 0.7 while the other's is below 0.5). Returns ``(convention or
+    None when neither is clear, {convention: uprightness})``."""
+    q = np.asarray(q_file, float)[:max(1, int(frames))]
+    scores = {c: round(gt_ori_uprightness(q, c, skeleton), 3) for c in GT_ORI_CONVENTIONS}
+    a, b = GT_ORI_CONVENTIONS
+    for c, o in ((a, b), (b, a)):
+        if scores[c] >= 0.7 and not scores[o] >= 0.5:
+            return c, scores
+    return None, scores
+
+
+def resolve_gt_ori_convention(q_file: np.ndarray, path, convention: str = "auto", expected: str | None = None,
+                              frames: int = 60, skeleton=None) -> str:
+    """The convention to read ``q_file`` (from ``path``) with, warning when the file does not look like it.
+
+    ``convention``: ``'auto'`` (what :func:`detect_gt_ori_convention` finds; when it finds nothing
+    clear, ``expected`` (the manifest's) or :data:`DEFAULT_GT_ORI_CONVENTION`) or a name of
+    :data:`GT_ORI_CONVENTIONS` (used as given). A warning names the file when the detected convention
+    differs from ``expected`` or from the one given, and when ``'auto'`` finds nothing clear."""
+    convention = _check_convention(convention, allow_auto=True)
+    found, scores = detect_gt_ori_convention(q_file, frames, skeleton)
+    what = (f"its first {min(int(frames), len(q_file))} frames stand upright as {found!r}" if found else
+            f"its first {min(int(frames), len(q_file))} frames fit no convention clearly")
+    what += f" (uprightness {', '.join(f'{k} {v:g}' for k, v in scores.items())})"
+    if convention != "auto":
+        if found is not None and found != convention:
+            warnings.warn(f"{path}: bone-frame convention: {what}; read as {convention!r} as asked", stacklevel=3)
+        return convention
+    if found is None:
+        use = expected or DEFAULT_GT_ORI_CONVENTION
+        warnings.warn(f"{path}: bone-frame convention: {what}; read as {use!r}", stacklevel=3)
+        return use
+    if expected is not None and found != expected:
+        warnings.warn(f"{path}: bone-frame convention: the manifest says {expected!r} but {what}; read as "
+                      f"{found!r} (gt_ori_convention= / --gt-ori-convention overrides)", stacklevel=3)
+    return found
 
 
 def _check_order(order: str) -> str:
@@ -148,12 +329,16 @@ class GroundTruthWriter(_Stream):
     :meth:`write` takes one frame in the **internal** conventions: ``pos (21, 3)`` metres
     Z up and ``quat (21, 4)`` w x y z global rotations (rest = identity), joints in
     :data:`totalcap.sim.core.topology.TC_JOINTS` order; they are written in inches / the Vicon Y-up frame with
-    the quaternion order ``quat_order``.
+    the quaternion order ``quat_order`` and the bone frames of ``convention`` (default
+    ``'tc-solved'``, the real files'; :func:`gt_ori_from_internal`, ``skeleton`` the rest pose).
     """
 
-    def __init__(self, folder: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER):
+    def __init__(self, folder: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER,
+                 convention: str = DEFAULT_GT_ORI_CONVENTION, skeleton=None):
         folder = Path(folder)
         self.quat_order = _check_order(quat_order)
+        self.convention = _check_convention(convention)
+        self._rest = skeleton
         self._pos = _AtomicText(folder / layout.GT_POS)
         self._ori = _AtomicText(folder / layout.GT_ORI)
         self._pos.write(_HEADER)
@@ -166,7 +351,7 @@ class GroundTruthWriter(_Stream):
         if pos.shape != (len(TC_JOINTS), 3) or quat.shape != (len(TC_JOINTS), 4):
             raise ValueError(f"ground truth frame: pos {pos.shape} / quat {quat.shape}, expected (21, 3) / (21, 4)")
         self._pos.write(format_gt_pos_line(pos))
-        self._ori.write(format_gt_ori_line(quat, self.quat_order))
+        self._ori.write(format_gt_ori_line(quat, self.quat_order, self.convention, self._rest))
         self.frames += 1
 
     def close(self) -> None:
@@ -184,17 +369,21 @@ def format_gt_pos_line(pos: np.ndarray) -> str:
     return _POS_FMT % tuple(p.ravel())
 
 
-def format_gt_ori_line(quat: np.ndarray, quat_order: str = DEFAULT_QUAT_ORDER) -> str:
-    """One line of ``gt_skel_gbl_ori.txt`` from ``quat (21, 4)`` w x y z, internal frame."""
-    q = cv.quat_canonical(internal_to_vicon_quat(np.asarray(quat, float)))
+def format_gt_ori_line(quat: np.ndarray, quat_order: str = DEFAULT_QUAT_ORDER,
+                       convention: str = DEFAULT_GT_ORI_CONVENTION, skeleton=None) -> str:
+    """One line of ``gt_skel_gbl_ori.txt`` from ``quat (21, 4)`` w x y z, internal frame, rest = identity
+    (written in the bone frames of ``convention``: :func:`gt_ori_from_internal`)."""
+    q = cv.quat_canonical(gt_ori_from_internal(np.asarray(quat, float), convention, skeleton))
     if _check_order(quat_order) == "xyzw":
         q = q[:, [1, 2, 3, 0]]
     return _ORI_FMT % tuple(q.ravel())
 
 
-def write_ground_truth(folder, pos: np.ndarray, quat: np.ndarray, quat_order: str = DEFAULT_QUAT_ORDER) -> None:
-    """Write both ground-truth files from ``pos (T, 21, 3)`` m and ``quat (T, 21, 4)`` wxyz (internal)."""
-    with GroundTruthWriter(folder, quat_order) as w:
+def write_ground_truth(folder, pos: np.ndarray, quat: np.ndarray, quat_order: str = DEFAULT_QUAT_ORDER,
+                       convention: str = DEFAULT_GT_ORI_CONVENTION) -> None:
+    """Write both ground-truth files from ``pos (T, 21, 3)`` m and ``quat (T, 21, 4)`` wxyz (internal,
+    rest = identity; the orientation file in the bone frames of ``convention``)."""
+    with GroundTruthWriter(folder, quat_order, convention) as w:
         for p, q in zip(pos, quat):
             w.write(p, q)
 
@@ -257,10 +446,19 @@ def read_gt_pos(path: str | os.PathLike) -> np.ndarray:
     return cv.yup_to_zup_points(p * cv.INCH)
 
 
-def read_gt_ori(path: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER) -> np.ndarray:
+def read_gt_ori(path: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER, convention: str = "auto",
+                expected: str | None = None, skeleton=None) -> np.ndarray:
     """``gt_skel_gbl_ori.txt`` -> global joint rotations ``(T, 21, 4)`` **w x y z, internal
     Z-up frame**, rest = identity. ``quat_order``: how the file lists each quaternion,
-    ``'xyzw'`` (default) or ``'wxyz'``."""
+    ``'xyzw'`` (default) or ``'wxyz'``. ``convention``: the file's bone frames, ``'auto'``
+    (detected from its first second, else ``expected``, else ``'tc-solved'``), ``'tc-solved'`` or
+    ``'rest-identity'`` (:func:`resolve_gt_ori_convention`, which warns naming the file when it
+    does not look like the convention used); ``skeleton``: whose rest pose defines the bone frames."""
+    return _read_gt_ori(path, quat_order, convention, expected, skeleton)[0]
+
+
+def _read_gt_ori(path, quat_order, convention, expected, skeleton, fps: float = 60.0):
+    """:func:`read_gt_ori` -> ``(quat, the convention it was read in)``."""
     path = Path(path)
     q = _read_gt(path, 4, "quaternion")
     if _check_order(quat_order) == "xyzw":
@@ -270,7 +468,9 @@ def read_gt_ori(path: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER) -
     if q.size and np.any(np.abs(n - 1.0) > 1e-3):
         t, j = (int(a[0]) for a in np.nonzero(np.abs(n - 1.0) > 1e-3))
         raise FormatError(path, t + 2, f"quaternion of {TC_JOINTS[j]}: norm {n[t, j]:.4f}, not a unit quaternion")
-    return vicon_to_internal_quat(q / n[..., None])
+    q = q / n[..., None]
+    conv = resolve_gt_ori_convention(q, path, convention, expected, int(round(fps)), skeleton)
+    return gt_ori_to_internal(q, conv, skeleton), conv
 
 
 # ---------------------------------------------------------------------------
@@ -667,6 +867,8 @@ class Sequence:
         mattes: ``(T, C, H, W) uint8`` when loaded with ``load_mattes=True``.
         streams: what was found in and done to the streams (a ``StreamReport`` of
             :func:`totalcap.sim.preprocess.streams.load_clean_sequence`), else None.
+        gt_ori_convention: the bone-frame convention ``gt_skel_gbl_ori.txt`` / ``calib_imu_bone`` were
+            read in (:data:`GT_ORI_CONVENTIONS`), None without either file.
     """
 
     subject: str
@@ -686,6 +888,7 @@ class Sequence:
     offsets: dict[str, int]
     mattes: np.ndarray | None = None
     streams: object | None = None
+    gt_ori_convention: str | None = None
 
 
 def read_manifest(root: str | os.PathLike) -> dict | None:
@@ -693,7 +896,7 @@ def read_manifest(root: str | os.PathLike) -> dict | None:
 
     The fields the readers use are checked: ``fps`` a number within
     :data:`~totalcap.sim.formats.text.SAMPLE_RATE_HZ`, ``gt_ori_quat_order`` one of
-    :data:`QUAT_ORDERS`, ``shards`` an object (``imu_lost`` is checked by :func:`load_sequence`).
+    :data:`QUAT_ORDERS`, ``gt_ori_convention`` one of :data:`GT_ORI_CONVENTIONS`, ``shards`` an object (``imu_lost`` is checked by :func:`load_sequence`).
     """
     p = Path(root) / layout.MANIFEST
     if not p.is_file():
@@ -705,9 +908,21 @@ def read_manifest(root: str | os.PathLike) -> dict | None:
     if MANIFEST_QUAT_KEY in man and str(man[MANIFEST_QUAT_KEY]).lower() not in QUAT_ORDERS:
         raise FormatError(p, None, f"manifest field {MANIFEST_QUAT_KEY!r}: expected one of {QUAT_ORDERS}, "
                                    f"got {man[MANIFEST_QUAT_KEY]!r}")
+    if MANIFEST_CONVENTION_KEY in man and str(man[MANIFEST_CONVENTION_KEY]).lower() not in GT_ORI_CONVENTIONS:
+        raise FormatError(p, None, f"manifest field {MANIFEST_CONVENTION_KEY!r}: expected one of "
+                                   f"{GT_ORI_CONVENTIONS}, got {man[MANIFEST_CONVENTION_KEY]!r}")
     if not isinstance(man.get("shards", {}), dict):
         raise FormatError(p, None, "manifest field 'shards': expected a JSON object")
     return man
+
+
+def manifest_gt_ori_convention(manifest: dict | None) -> str | None:
+    """The bone-frame convention ``manifest`` declares for ``gt_skel_gbl_ori.txt``: its
+    ``gt_ori_convention``, ``'rest-identity'`` for a manifest without the key (an older
+    generator), None without a manifest (a real download: detected, else ``'tc-solved'``)."""
+    if manifest is None:
+        return None
+    return str(manifest.get(MANIFEST_CONVENTION_KEY, "rest-identity")).lower()
 
 
 def read_shard_record(path: str | os.PathLike) -> dict:
@@ -744,7 +959,8 @@ class SequenceFiles:
 
     Attributes: as :class:`Sequence` (``gt_pos (Tg, 21, 3)``, ``gt_ori (Tg, 21, 4)``, ``imu``
     whole), plus ``ref`` (where the files are) and ``lengths`` (stream -> frames in its file:
-    ``'gt'``, ``'gt_ori'``, ``'imu'``, ``'video'``).
+    ``'gt'``, ``'gt_ori'``, ``'imu'``, ``'video'``) and ``gt_ori_convention`` (the bone-frame convention
+    ``gt_skel_gbl_ori.txt`` and ``calib_imu_bone`` were read in; None without either file).
     """
 
     ref: SequenceRef
@@ -757,16 +973,20 @@ class SequenceFiles:
     cameras: list[Camera] | None
     manifest: dict | None
     lengths: dict[str, int]
+    gt_ori_convention: str | None = None
 
 
-def _read_imu_calibrations(ref: SequenceRef, imu: ImuData | None):
-    """``(calib_ref, calib_bone)`` in the internal frame, each None when its file is absent."""
+def _read_imu_calibrations(ref: SequenceRef, imu: ImuData | None, convention: str = DEFAULT_GT_ORI_CONVENTION):
+    """``(calib_ref, calib_bone)`` in the internal frame, each None when its file is absent
+    (``calib_imu_bone`` relates the sensors to bone frames of ``convention``)."""
     def calib(kind):
         if kind not in ref.files:
             return None
         names, q = read_imu_calibration(ref.files[kind])
         if imu is not None and tuple(names) != imu.names:
             raise FormatError(ref.files[kind], None, f"sensors: calibration lists {names}, the IMU stream {imu.names}")
+        if kind == "calib_bone":
+            return bone_calibration_to_internal(q, tuple(names), convention)
         return imu_calibration_to_internal(q)
 
     return calib("calib_ref"), calib("calib_bone")
@@ -799,8 +1019,8 @@ def _find_ref(root: Path, subject: str, seq: str) -> SequenceRef:
     return refs[0]
 
 
-def read_sequence_files(root: str | os.PathLike, subject: str, seq: str, *,
-                        quat_order: str | None = None) -> SequenceFiles:
+def read_sequence_files(root: str | os.PathLike, subject: str, seq: str, *, quat_order: str | None = None,
+                        gt_ori_convention: str = "auto") -> SequenceFiles:
     """Read every file of one subject × sequence (streams whole; see :func:`load_sequence`)."""
     root = Path(root)
     ref = _find_ref(root, subject, seq)
@@ -810,15 +1030,22 @@ def read_sequence_files(root: str | os.PathLike, subject: str, seq: str, *,
     fps = float((manifest or {}).get("fps", 60.0))
     f = ref.files
     gt_pos = read_gt_pos(f["gt_pos"]) if "gt_pos" in f else None
-    gt_ori = read_gt_ori(f["gt_ori"], quat_order) if "gt_ori" in f else None
+    convention = _check_convention(gt_ori_convention, allow_auto=True)
+    expected = manifest_gt_ori_convention(manifest)
+    gt_ori = None
+    if "gt_ori" in f:
+        gt_ori, convention = _read_gt_ori(f["gt_ori"], quat_order, convention, expected, None, fps)
+    elif convention == "auto":
+        convention = expected or DEFAULT_GT_ORI_CONVENTION
     sensors = f.get("sensors_aux") or f.get("sensors_xsens") or f.get("sensors_other")
     imu = read_sensors(sensors) if sensors else None
     if imu is not None and manifest:
         _mark_lost(imu, manifest, f"{ref.subject}/{ref.seq}", root)
-    calib_ref, calib_bone = _read_imu_calibrations(ref, imu)
+    calib_ref, calib_bone = _read_imu_calibrations(ref, imu, convention)
     cams = read_calibration(ref.calibration) if ref.calibration else None
+    used = convention if ("gt_ori" in f or "calib_bone" in f) else None
     return SequenceFiles(ref, fps, gt_pos, gt_ori, imu, calib_ref, calib_bone, cams, manifest,
-                         _stream_lengths(gt_pos, gt_ori, imu, ref))
+                         _stream_lengths(gt_pos, gt_ori, imu, ref), used)
 
 
 def aligned_sequence(files: SequenceFiles, alignment: Alignment | None, *, imu: ImuData | None = None,
@@ -842,14 +1069,15 @@ def aligned_sequence(files: SequenceFiles, alignment: Alignment | None, *, imu: 
         imu = imu.slice(offsets["imu"], offsets["imu"] + T)
     s = Sequence(ref.subject, ref.seq, files.fps, T, gt_pos, gt_ori, imu, files.calib_ref, files.calib_bone,
                  files.cameras, dict(ref.mattes), dict(ref.videos), ref.files.get("bvh"), files.manifest, offsets,
-                 streams=streams)
+                 streams=streams, gt_ori_convention=files.gt_ori_convention)
     if load_mattes and ref.mattes:
         s.mattes = np.stack(list(iter_mattes(s))) if T else None
     return s
 
 
 def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order: str | None = None,
-                  align: str = "start", lag_frames: int = 0, load_mattes: bool = False) -> Sequence:
+                  align: str = "start", lag_frames: int = 0, load_mattes: bool = False,
+                  gt_ori_convention: str = "auto") -> Sequence:
     """Load one subject × sequence of a TotalCapture-layout dataset (real or simulated).
 
     Args:
@@ -863,6 +1091,10 @@ def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order
         lag_frames: the IMU stream lags the ground truth by this many frames (IMU frame
             ``j + lag`` is ground-truth frame ``j`` under ``'start'``); negative = leads.
         load_mattes: also decode all matte videos into :attr:`Sequence.mattes`.
+        gt_ori_convention: the bone frames of ``gt_skel_gbl_ori.txt`` and ``calib_imu_bone``:
+            ``'auto'`` (detected from the orientation file's first second, else the manifest's
+            ``gt_ori_convention``, else ``'tc-solved'``; a warning names a file whose first second
+            does not match the manifest), ``'tc-solved'`` or ``'rest-identity'``.
 
     The streams come as the files hold them: cleaning the IMU stream and measuring its lag
     (``align='auto'``) is :func:`totalcap.sim.preprocess.streams.load_clean_sequence`.
@@ -871,7 +1103,7 @@ def load_sequence(root: str | os.PathLike, subject: str, seq: str, *, quat_order
     if align not in ("start", "end"):
         raise ValueError(f"align must be 'start' or 'end', got {align!r} (for 'auto', "
                          "totalcap.sim.preprocess.streams.load_clean_sequence measures the lag)")
-    files = read_sequence_files(root, subject, seq, quat_order=quat_order)
+    files = read_sequence_files(root, subject, seq, quat_order=quat_order, gt_ori_convention=gt_ori_convention)
     al = align_streams(files.lengths, align, {"imu": int(lag_frames)} if "imu" in files.lengths else {}) \
         if files.lengths else None
     return aligned_sequence(files, al, load_mattes=load_mattes)

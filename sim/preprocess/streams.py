@@ -14,9 +14,11 @@ What real TotalCapture-like streams do, and what this module does about it:
   and ``spike_k`` robust standard deviations from the 5-sample running median) is repaired
   by slerp (quaternions) or linear interpolation (vectors) between its neighbours.
   Human motion cannot leave and come back within one frame at 60 Hz
-  (20°/frame = 1200°/s), so these rules leave clean recordings untouched; an impact
-  shorter than ``max_run + 1`` samples that departs by more than ``acc_spike`` is,
-  however, indistinguishable from a knock (raise ``acc_spike`` for jumping data).
+  (20°/frame = 1200°/s), so these rules leave clean recordings untouched.
+* **Impacts** (heel strikes) are short too, but physically consistent: the angular rate
+  steps at the same time, or a neighbouring sample ramps toward the peak. Such acc / gyro
+  excursions are left alone and listed under ``impacts`` (``CleanParams.keep_impacts``); a
+  glitch is inconsistent with both neighbours and with the other channel.
 * **Invalid samples** anywhere (NaN, zero / non-unit / identity quaternion, exact zero or
   out-of-range acceleration): repaired the same way and flagged.
 * **Jumps that do not return** (an orientation reset: a step above ``jump_deg`` and
@@ -45,6 +47,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.ndimage import median_filter
 
+from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.interpolation import lerp_fill, slerp_fill
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
 from totalcap.sim.formats.alignment import RULES, Alignment, align_streams  # noqa: F401 (re-exported)
@@ -72,6 +75,8 @@ class StreamReport:
         dead: sensors without a single valid sample (left NaN).
         absent: sensor -> channels with no value at all (an export without gyro / mag; left
             as they are, not an issue).
+        impacts: sensor -> ``[(frame, channel)]`` excursions that look like outliers but are
+            physically consistent impacts (heel strikes): left as they are, not an issue.
         notes: decisions taken that the user should know of (e.g. a fallback rule).
         repaired: number of (frame, sensor) samples changed.
     """
@@ -85,6 +90,7 @@ class StreamReport:
     jumps: dict = field(default_factory=dict)
     dead: list = field(default_factory=list)
     absent: dict = field(default_factory=dict)
+    impacts: dict = field(default_factory=dict)
     repaired: int = 0
     notes: list = field(default_factory=list)
 
@@ -127,7 +133,8 @@ class StreamReport:
                 "startup": dict(self.startup), "invalid": {k: list(map(int, v)) for k, v in self.invalid.items()},
                 "outliers": {k: [[int(f), c] for f, c in v] for k, v in self.outliers.items()},
                 "jumps": {k: list(map(int, v)) for k, v in self.jumps.items()}, "dead": list(self.dead),
-                "absent": dict(self.absent), "notes": list(self.notes), "repaired": int(self.repaired), "issues": self.issues()}
+                "absent": dict(self.absent), "impacts": {k: [[int(f), c] for f, c in v] for k, v in self.impacts.items()},
+                "notes": list(self.notes), "repaired": int(self.repaired), "issues": self.issues()}
 
 
 def _short(items, n: int = 8) -> str:
@@ -158,6 +165,14 @@ class CleanParams:
             ±2000°/s = 34.9 rad/s).
         norm_tol: a quaternion whose norm is further than this from 1 is invalid.
         identity_invalid: an exact identity quaternion ``(1, 0, 0, 0)`` is a placeholder.
+        keep_impacts: leave acc / gyro excursions that are physically consistent impacts alone
+            (:func:`_impacts`): the other channel is disturbed at the same time (an angular-rate
+            step above ``impact_rate_step`` rad/s and ``impact_k`` robust standard deviations of
+            the sensor's steps; the rate is the gyro, or the orientation's finite difference
+            without one; for a gyro excursion, an acc departure above half ``acc_spike``), or a
+            neighbouring sample ramps toward the peak (its departure along the peak's direction
+            is at least ``impact_ramp`` times the peak's). A glitch is one sample inconsistent
+            with both neighbours and with the other channels.
     """
 
     jump_deg: float = 20.0
@@ -173,6 +188,10 @@ class CleanParams:
     gyro_max: float = 40.0
     norm_tol: float = 0.05
     identity_invalid: bool = True
+    keep_impacts: bool = True
+    impact_rate_step: float = 2.0
+    impact_k: float = 8.0
+    impact_ramp: float = 0.3
 
 
 class CleanedImu(NamedTuple):
@@ -322,6 +341,60 @@ def _spike_samples(chans: dict, s: int, qn: np.ndarray, bad: dict, absent: list,
     return spikes
 
 
+def _rate(chans: dict, s: int, qn: np.ndarray, absent: list) -> np.ndarray:
+    """Angular rate ``(T, 3)`` of sensor ``s``: its gyro, else the orientation's finite difference
+    (rad/frame, sensor frame; NaN where a quaternion is invalid)."""
+    g = chans["gyro"]
+    if g is not None and "gyro" not in absent:
+        return np.asarray(g[:, s], float)
+    w = np.full(qn.shape[:1] + (3,), np.nan)
+    if len(qn) > 1:
+        w[1:] = cv.quat_to_rotvec(cv.quat_canonical(cv.quat_mul(cv.quat_conj(qn[:-1]), qn[1:])))
+    return w
+
+
+def _departure(x: np.ndarray, max_run: int) -> np.ndarray:
+    """``x (T, 3)`` minus its running median over ``2 max_run + 1`` samples (NaN kept)."""
+    return x - median_filter(np.nan_to_num(x), size=(2 * max_run + 1, 1), mode="nearest")
+
+
+def _impacts(chans: dict, s: int, qn: np.ndarray, spikes: dict, absent: list, p: CleanParams) -> dict:
+    """The acc / gyro spike samples of sensor ``s`` that are physically consistent impacts (see
+    :class:`CleanParams` ``keep_impacts``), ``{channel: (T,) bool}``."""
+    T = len(qn)
+    out = {c: np.zeros(T, bool) for c in ("acc", "gyro")}
+    if not p.keep_impacts or chans["acc"] is None or "acc" in absent:
+        return out
+    acc = np.asarray(chans["acc"][:, s], float)
+    rate = _rate(chans, s, qn, absent)
+    step = np.full(T, np.nan)
+    step[1:] = np.linalg.norm(np.diff(rate, axis=0), axis=-1)
+    ok = np.isfinite(step)
+    step_thr = max(p.impact_rate_step, p.impact_k * 1.4826 * float(np.median(step[ok]))) if ok.any() else np.inf
+    d_acc = _departure(acc, p.max_run)
+    for c in ("acc", "gyro"):
+        m = spikes.get(c)
+        if m is None or not m.any():
+            continue
+        x = acc if c == "acc" else rate
+        d = d_acc if c == "acc" else _departure(x, p.max_run)
+        edges = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+        for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+            lo, hi = max(a - 1, 0), min(b + 1, T)
+            if c == "acc":
+                other = np.nanmax(step[lo:hi + 1 if hi < T else hi], initial=0.0) > step_thr
+            else:
+                other = np.nanmax(np.linalg.norm(d_acc[lo:hi], axis=-1), initial=0.0) > 0.5 * p.acc_spike
+            k = a + int(np.argmax(np.linalg.norm(d[a:b], axis=-1)))
+            peak = d[k]
+            u = peak / max(float(np.linalg.norm(peak)), 1e-12)
+            nb = [t for t in (a - 1, b) if 0 <= t < T]
+            ramp = any(float(d[t] @ u) >= p.impact_ramp * float(np.linalg.norm(peak)) for t in nb)
+            if other or ramp:
+                out[c][a:b] = True
+    return out
+
+
 def _report_sensor(rep: StreamReport, name: str, qn: np.ndarray, start: np.ndarray, bad: dict,
                    any_bad: np.ndarray, spikes: dict, thr: float, p: CleanParams) -> None:
     """Fill in one sensor's start-up, invalid samples, outliers and jumps that stay."""
@@ -430,6 +503,13 @@ def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None,
             valid_out[:, s] = False
             continue
         spikes = _spike_samples(chans, s, qn, bad, absent, thr, p)
+        impacts = _impacts(chans, s, qn, spikes, absent, p)
+        for c, m in impacts.items():
+            if m.any():
+                spikes[c] = spikes[c] & ~m
+                rep.impacts.setdefault(name, []).extend((int(t), c) for t in np.nonzero(m)[0])
+        if name in rep.impacts:
+            rep.impacts[name].sort()
         n0 = _startup(qn, ~any_bad & ~np.any(list(spikes.values()), axis=0), thr, p)
         start = np.zeros(T, bool)
         start[:n0] = True
@@ -663,17 +743,19 @@ def prepare_streams(lengths: Mapping[str, int], *, imu=None, gt_ori: np.ndarray 
 
 
 def load_clean_sequence(root, subject: str, seq: str, *, quat_order: str | None = None, align: str = "auto",
-                        lag_frames: int = 0, clean: bool = True, max_lag: int = 10, load_mattes: bool = False):
+                        lag_frames: int = 0, clean: bool = True, max_lag: int = 10, load_mattes: bool = False,
+                        gt_ori_convention: str = "auto"):
     """:func:`totalcap.sim.formats.totalcapture.load_sequence` with the streams prepared.
 
     The IMU stream is cleaned (``clean``: :func:`clean_imu`; a dataset without a manifest
     counts identity quaternions as invalid) and, for ``align='auto'``, its lag measured
     against the ground truth (± ``max_lag`` frames); see :func:`prepare_streams`. What was
-    found is in :attr:`Sequence.streams` (a :class:`StreamReport`).
+    found is in :attr:`Sequence.streams` (a :class:`StreamReport`). ``gt_ori_convention``: the bone
+    frames of the orientation file (see :func:`~totalcap.sim.formats.totalcapture.load_sequence`).
     """
     from totalcap.sim.formats import totalcapture as tc
 
-    files = tc.read_sequence_files(root, subject, seq, quat_order=quat_order)
+    files = tc.read_sequence_files(root, subject, seq, quat_order=quat_order, gt_ori_convention=gt_ori_convention)
     if not files.lengths:
         return tc.aligned_sequence(files, None, load_mattes=load_mattes)
     al, imu, report = prepare_streams(files.lengths, imu=files.imu, gt_ori=files.gt_ori, gt_pos=files.gt_pos,

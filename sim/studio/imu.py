@@ -33,6 +33,7 @@ The error model (:class:`ImuErrorModel`) is applied in this order, per frame::
     -> sensor errors: white noise, bias random walk, constant bias (acc, gyro), white noise (mag),
        orientation error of the onboard fusion (tilt, heading offset + drift, heading pulled
        by the magnetic disturbance)
+    -> saturation: each acc / gyro axis clipped to the sensor's range (MTw: ±160 m/s², ±2000 °/s)
     -> packet loss (sample and hold)
 
 Calibration (:meth:`ImuSimulator.calibration`) follows FORMATS.md:
@@ -139,6 +140,12 @@ class ImuErrorModel:
     gyro_bias_dps: float = 0.2
     """Constant bias per sequence and axis (std), °/s: turn-on bias repeatability (MTi 1-series: 0.2 °/s)."""
 
+    # -- range (saturation) --------------------------------------------------
+    acc_range_mps2: float = 160.0
+    """Full scale of each accelerometer axis, m/s² (MTw Awinda: ±160 m/s²): a reading beyond it is clipped."""
+    gyro_range_dps: float = 2000.0
+    """Full scale of each gyroscope axis, °/s (MTw Awinda: ±2000 °/s): a reading beyond it is clipped."""
+
     # -- magnetometer --------------------------------------------------------
     mag_noise_mgauss: float = 0.2
     """White noise density, mG/√Hz (MTw Awinda: 0.2 mG/√Hz); divided by ``earth_field_gauss``."""
@@ -205,6 +212,9 @@ class ImuErrorModel:
             raise ValueError(f"calib_pose must be 'tpose' or 'vicon', got {self.calib_pose!r}")
         if not 0.0 <= self.packet_loss < 1.0 or self.packet_loss_burst < 1.0:
             raise ValueError("packet_loss must be in [0, 1) and packet_loss_burst >= 1 frame")
+        if not (self.acc_range_mps2 > 0 and self.gyro_range_dps > 0):
+            raise ValueError(f"acc_range_mps2 and gyro_range_dps must be positive, got {self.acc_range_mps2}, "
+                             f"{self.gyro_range_dps}")
         lo, hi = self.time_offset_s
         if not 0.0 <= lo <= hi:
             raise ValueError(f"time_offset_s must be 0 <= lo <= hi, got {self.time_offset_s}")
@@ -231,6 +241,78 @@ IMU_PRESETS: dict[str, ImuErrorModel] = {
 }
 """'none': exact readings, exact calibration (heading still random); 'xsens': MTw Awinda
 datasheet values; 'harsh': about three times worse, strong floor disturbance, lossy radio."""
+
+
+PRESET_FORMAT = "totalcap-imu-noise/1"
+"""``format`` of a preset file (:func:`read_imu_preset`, :func:`imu_preset_json`)."""
+
+
+def imu_preset_json(em: ImuErrorModel, **extra) -> dict:
+    """A preset file's content: ``{"format", "error_model": {field: value}, **extra}`` (JSON-ready;
+    ``extra`` holds free-form provenance such as what a fit measured)."""
+    d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(em).items()}
+    d["soft_tissue_hz"] = {k: list(v) for k, v in em.soft_tissue_hz.items()}
+    return {"format": PRESET_FORMAT, "error_model": d, **extra}
+
+
+def _preset_field(path, name: str, v, default):
+    """One ``error_model`` field of a preset file, checked against the type of its default."""
+    from totalcap.sim.core.errors import FormatError
+    from totalcap.sim.formats import text as tx
+
+    where = f"preset field 'error_model.{name}'"
+    if name == "calib_pose":
+        if v not in ("tpose", "vicon"):
+            raise FormatError(path, None, f"{where}: expected 'tpose' or 'vicon', got {v!r}")
+        return v
+    if name == "global_heading_deg" and v is None:
+        return None
+    if name == "time_offset_s":
+        if not (isinstance(v, list) and len(v) == 2):
+            raise FormatError(path, None, f"{where}: expected [lo, hi] seconds, got {v!r}")
+        return tuple(tx.json_number({"v": x}, "v", path, where, 0.0, 10.0) for x in v)
+    if name == "soft_tissue_hz":
+        if not isinstance(v, dict) or "default" not in v:
+            raise FormatError(path, None, f"{where}: expected {{sensor: [f_translation, f_rotation]}} with 'default'")
+        out = {}
+        for k, f in v.items():
+            if not (isinstance(f, list) and len(f) == 2):
+                raise FormatError(path, None, f"{where}.{k}: expected [f_translation, f_rotation] Hz, got {f!r}")
+            out[str(k)] = tuple(tx.json_number({"v": x}, "v", path, f"{where}.{k}", 0.1, 1000.0) for x in f)
+        return out
+    if isinstance(default, int) and not isinstance(default, bool):
+        return int(tx.json_number({"v": v}, "v", path, where, 0, 1000))
+    lo = -360.0 if name == "global_heading_deg" else 0.0
+    return tx.json_number({"v": v}, "v", path, where, lo, 1e6)
+
+
+def read_imu_preset(path) -> ImuErrorModel:
+    """An :class:`ImuErrorModel` from a preset JSON file (``totalcap fidelity --fit`` writes one).
+
+    The file is ``{"format": "totalcap-imu-noise/1", "error_model": {field: value, ...}, ...}``;
+    fields left out keep the ``'xsens'`` defaults, other top-level keys are provenance. Every
+    problem (bad JSON, an unknown field, a value of the wrong type or out of range) is a
+    :class:`~totalcap.sim.core.errors.FormatError` naming the field.
+    """
+    from dataclasses import fields
+
+    from totalcap.sim.core.errors import FormatError
+    from totalcap.sim.formats import text as tx
+
+    doc = tx.read_json(path, "IMU noise preset")
+    if not isinstance(doc, dict) or doc.get("format") != PRESET_FORMAT or not isinstance(doc.get("error_model"), dict):
+        raise FormatError(path, None, f"IMU noise preset: expected a JSON object with \"format\": \"{PRESET_FORMAT}\" "
+                                      "and an \"error_model\" object")
+    base = ImuErrorModel()
+    known = {f.name for f in fields(ImuErrorModel)}
+    unknown = sorted(set(doc["error_model"]) - known)
+    if unknown:
+        raise FormatError(path, None, f"preset: unknown error_model field(s) {unknown}")
+    vals = {k: _preset_field(path, k, v, getattr(base, k)) for k, v in doc["error_model"].items()}
+    try:
+        return replace(base, **vals)
+    except ValueError as e:
+        raise FormatError(path, None, f"preset: {e}") from None
 
 
 # ---------------------------------------------------------------------------
@@ -522,6 +604,9 @@ class ImuSimulator:
         acc = acc + self._acc_bias + self._acc_walk + rn.normal(0.0, self._acc_w, (S, 3))
         gyro = gyro + self._gyro_bias + self._gyr_walk + rn.normal(0.0, self._gyr_w, (S, 3))
         mag = mag + rn.normal(0.0, self._mag_w, (S, 3))
+        # saturation: each axis clipped to the sensor's full scale
+        acc = np.clip(acc, -em.acc_range_mps2, em.acc_range_mps2)
+        gyro = np.clip(gyro, -math.radians(em.gyro_range_dps), math.radians(em.gyro_range_dps))
 
         # orientation error of the fusion, in the Xsens global frame
         ro = self._r_ori

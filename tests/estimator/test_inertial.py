@@ -352,7 +352,7 @@ def test_on_disk_round_trip_through_the_dataset_files(tmp_path):
     acc = np.zeros((T, 13, 3))
     tcf.write_sensors(folder / "walking1_Xsens_AuxFields.sensors",
                       tcf.ImuData(TC_SENSORS, d.M[:T], acc, acc, acc, np.ones((T, 13), bool)))
-    q_ref, q_ib = ine.calibration_to_vicon(d.q_ref, d.q_ib)
+    q_ref, q_ib = ine.calibration_to_vicon(d.q_ref, d.q_ib, "tc-solved")   # as the orientation file
     tcf.write_imu_calibration(folder / "s1_walking1_calib_imu_ref.txt", q_ref)
     tcf.write_imu_calibration(folder / "s1_walking1_calib_imu_bone.txt", q_ib)
     seq = tcf.load_sequence(tmp_path, "S1", "walking1")

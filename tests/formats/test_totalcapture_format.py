@@ -142,8 +142,8 @@ def test_gt_pos_header_decides_columns(tmp_path):
 
 def test_gt_ori_both_quaternion_readings(tmp_path):
     path = _write(tmp_path / "gt_skel_gbl_ori.txt", ORI_TXT)
-    xyzw = tc.read_gt_ori(path, "xyzw")
-    wxyz = tc.read_gt_ori(path, "wxyz")
+    xyzw = tc.read_gt_ori(path, "xyzw", "rest-identity")
+    wxyz = tc.read_gt_ori(path, "wxyz", "rest-identity")
     assert xyzw.shape == wxyz.shape == (2, 21, 4)
     s = np.sin(np.pi / 8)
     # 45° about Vicon Y (up) is 45° about internal Z (up)
