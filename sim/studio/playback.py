@@ -177,6 +177,23 @@ def foot_points(humanoid: Humanoid, data: mujoco.MjData) -> np.ndarray:
     return np.array([data.site_xpos[m.site(n).id] for n in FOOT_POINTS])
 
 
+STANCE_GLIDE_SPEED_MS = 1.0
+"""A foot point moving horizontally faster than this (m/s) is passing, not standing: real heels
+touch down at well under 1 m/s (:func:`stance_foot_skate`)."""
+
+
+def stance_foot_skate(points: np.ndarray, fps: float) -> float:
+    """:func:`foot_skate` of the points standing: also slower horizontally than
+    :data:`STANCE_GLIDE_SPEED_MS` (``touching``), so that a swing heel passing within 3 cm of the
+    floor at 2-4 m/s (the Bandai walk's, each step) is not counted as a sliding stance foot.
+    ``points (T, P, 3)`` m, Z up; mm."""
+    p = np.asarray(points, float)
+    if p.ndim != 3 or p.shape[0] < 2:
+        return foot_skate(p, fps)
+    vh = np.linalg.norm(np.gradient(p[..., :2], 1.0 / fps, axis=0), axis=-1)
+    return foot_skate(p, fps, touching=vh < STANCE_GLIDE_SPEED_MS)
+
+
 def foot_skate(points: np.ndarray, fps: float, height_tol: float = 0.03, vz_tol: float = 0.15,
                touching: np.ndarray | None = None) -> float:
     """Mean horizontal slide (mm) of foot points during ground contact, per contact phase.

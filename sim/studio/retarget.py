@@ -14,7 +14,16 @@ A joint map is ``{target_joint: source_joint}``. A source name may list
 alternatives separated by ``|`` (the first present is used) and may be
 ``"<Joint>.end"``: the BVH ``End Site`` child of ``<Joint>``, whatever the reader
 called it. Source names are matched exactly, then without a namespace prefix
-(``mixamorig:Hips`` matches ``Hips``), then case-insensitively.
+(``mixamorig:Hips`` matches ``Hips``), then case- and separator-insensitively, then
+after the skeleton's common prefix (``Bip01 ``); the built-in maps of the common
+exporters and the scoring that picks one are in :mod:`totalcap.sim.studio.joint_maps`.
+
+Extra joints: an unmapped source joint on the chain between two mapped ones is not
+dropped. Its rotation reaches the mapped joints below it through their source global
+rotations; where it lies below a mapped spine, neck or head joint before the chain
+branches (Unreal's ``spine_03`` and ``neck_02``), the deepest such joint's global
+rotation drives that target joint, so the extra joints' rotations are multiplied into
+the target bone. The report lists them in ``composed``.
 
 Rest-pose correction
 --------------------
@@ -99,67 +108,9 @@ from totalcap.sim.core import conventions as cv
 from totalcap.sim.core.errors import FormatError, UserError
 from totalcap.sim.core.motion import Motion
 from totalcap.sim.core.skeleton import Skeleton, local_from_global
+from totalcap.sim.studio.joint_maps import JOINT_MAPS, NameLookup, detect_scheme
 
-# ---------------------------------------------------------------------------
-# Built-in joint maps {target (TotalCapture/Vicon + default end sites): source}
-# ---------------------------------------------------------------------------
-_TC_CORE = ("Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Head",
-            "RightShoulder", "RightArm", "RightForeArm", "RightHand",
-            "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-            "RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot")
-
-
-def _sided(template: dict[str, str]) -> dict[str, str]:
-    """Expand ``{side}`` / ``{s}`` / ``{S}`` placeholders for Right/R/r and Left/L/l."""
-    out = {}
-    for side, s in (("Right", "R"), ("Left", "L")):
-        for k, v in template.items():
-            out[k.format(side=side)] = v.format(side=side, S=s, s=s.lower())
-    return out
-
-
-JOINT_MAPS: dict[str, dict[str, str]] = {
-    "totalcapture": {
-        **{j: j for j in _TC_CORE},
-        "Head_End": "Head_End|HeadEnd|Head.end",
-        **_sided({"{side}Hand_End": "{side}Hand_End|{side}HandEnd|{side}Hand.end",
-                  "{side}Toe_End": "{side}Toe_End|{side}ToeBase|{side}Foot.end"}),
-    },
-    "cmu": {
-        "Hips": "Hips", "Spine": "lowerback|LowerBack", "Spine1": "Chest|Spine", "Spine3": "Chest2|Spine1",
-        "Neck": "Neck", "Head": "Head", "Head_End": "Head.end",
-        **_sided({"{side}Shoulder": "{side}Collar", "{side}Arm": "{side}Shoulder", "{side}ForeArm": "{side}Elbow",
-                  "{side}Hand": "{side}Wrist", "{side}Hand_End": "{S}Fingers|{s}hand.end|{side}Wrist.end",
-                  "{side}UpLeg": "{side}Hip", "{side}Leg": "{side}Knee", "{side}Foot": "{side}Ankle",
-                  "{side}Toe_End": "{side}Toe|{side}Ankle.end"}),
-    },
-    "mixamo": {
-        "Hips": "Hips", "Spine": "Spine", "Spine1": "Spine1", "Spine3": "Spine2", "Neck": "Neck", "Head": "Head",
-        "Head_End": "HeadTop_End|Head.end",
-        **_sided({"{side}Shoulder": "{side}Shoulder", "{side}Arm": "{side}Arm", "{side}ForeArm": "{side}ForeArm",
-                  "{side}Hand": "{side}Hand", "{side}Hand_End": "{side}HandMiddle1|{side}Hand.end",
-                  "{side}UpLeg": "{side}UpLeg", "{side}Leg": "{side}Leg", "{side}Foot": "{side}Foot",
-                  "{side}Toe_End": "{side}ToeBase|{side}Toe_End|{side}Foot.end"}),
-    },
-    "bandai": {
-        "Hips": "Hips", "Spine": "Spine", "Spine3": "Chest", "Neck": "Neck", "Head": "Head", "Head_End": "Head.end",
-        **_sided({"{side}Shoulder": "Shoulder_{S}", "{side}Arm": "UpperArm_{S}", "{side}ForeArm": "LowerArm_{S}",
-                  "{side}Hand": "Hand_{S}", "{side}Hand_End": "Hand_{S}.end",
-                  "{side}UpLeg": "UpperLeg_{S}", "{side}Leg": "LowerLeg_{S}", "{side}Foot": "Foot_{S}",
-                  "{side}Toe_End": "Toes_{S}|Foot_{S}.end"}),
-    },
-    "xsens_mvn": {
-        "Hips": "Pelvis", "Spine": "L5", "Spine1": "L3", "Spine2": "T12", "Spine3": "T8", "Neck": "Neck",
-        "Head": "Head", "Head_End": "Head.end",
-        **_sided({"{side}Shoulder": "{side}Shoulder", "{side}Arm": "{side}UpperArm", "{side}ForeArm": "{side}ForeArm",
-                  "{side}Hand": "{side}Hand", "{side}Hand_End": "{side}Hand.end",
-                  "{side}UpLeg": "{side}UpperLeg", "{side}Leg": "{side}LowerLeg", "{side}Foot": "{side}Foot",
-                  "{side}Toe_End": "{side}Toe|{side}Foot.end"}),
-    },
-}
-"""scheme -> {target joint: source joint}; see the module docstring for ``|`` and ``.end``."""
-
-_DETECT_MIN_SCORE = 0.5
+# Built-in joint maps, name lookup and scheme detection: totalcap.sim.studio.joint_maps
 
 
 @dataclass
@@ -170,8 +121,12 @@ class RetargetReport:
         scheme: the built-in map used ('cmu', 'mixamo', ...) or 'user'.
         mapped: ``{target joint: source joint}`` actually used.
         missing: target joints (end sites included) with no source joint.
-        dropped: source joints (end sites excluded) that drive no target joint.
+        dropped: source joints (end sites excluded) that drive no target joint (leaves the map
+            does not name: fingers, props, twist bones).
         scale: root translation scale (target leg length / source leg length).
+        composed: ``{source joint: target joint}`` of the unmapped source joints on the chain
+            between two mapped ones, whose rotations are composed into that target joint
+            (see "Extra joints" in the module docstring).
     """
 
     scheme: str
@@ -179,73 +134,11 @@ class RetargetReport:
     missing: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)
     scale: float = 1.0
+    composed: dict[str, str] = field(default_factory=dict)
 
     def summary(self) -> str:
         return (f"scheme {self.scheme}: {len(self.mapped)} joints mapped, missing {self.missing or 'none'}, "
-                f"dropped {self.dropped or 'none'}, root scale {self.scale:.3f}")
-
-
-# ---------------------------------------------------------------------------
-# Name resolution
-# ---------------------------------------------------------------------------
-def _strip_ns(name: str) -> str:
-    return name.rsplit(":", 1)[-1]
-
-
-class _Names:
-    """Looks up source names exactly, without namespace, case-insensitively; ``X.end`` = end-site child of X."""
-
-    def __init__(self, skel: Skeleton):
-        self.skel = skel
-        self.exact = {n: i for i, n in enumerate(skel.names)}
-        self.nons = {}
-        self.lower = {}
-        for i, n in enumerate(skel.names):
-            self.nons.setdefault(_strip_ns(n), i)
-            self.lower.setdefault(_strip_ns(n).lower(), i)
-
-    def _one(self, name: str) -> int | None:
-        if name.endswith(".end"):
-            par = self._one(name[:-4])
-            if par is None:
-                return None
-            kids = [c for c in self.skel.children(par) if self.skel.names[c] in self.skel.end_sites]
-            return kids[0] if len(kids) == 1 else None
-        for table, key in ((self.exact, name), (self.nons, _strip_ns(name)), (self.lower, _strip_ns(name).lower())):
-            if key in table:
-                return table[key]
-        return None
-
-    def find(self, spec: str) -> int | None:
-        for alt in spec.split("|"):
-            i = self._one(alt.strip())
-            if i is not None:
-                return i
-        return None
-
-
-def detect_scheme(names) -> str:
-    """The built-in scheme whose source names best match ``names`` (a sequence of joint names).
-
-    Score = fraction of a scheme's map entries found (namespace prefixes such as
-    ``mixamorig:`` ignored; ``.end`` entries not counted). Raises
-    :class:`~totalcap.sim.core.errors.UserError` when no scheme reaches 50 %.
-    """
-    names = list(names)
-    skel = Skeleton(tuple(names), np.array([-1] + [0] * (len(names) - 1)), np.zeros((len(names), 3)))
-    look = _Names(skel)
-    best, best_score = None, -1.0
-    for scheme, jmap in JOINT_MAPS.items():
-        specs = [s for s in jmap.values() if not all(a.endswith(".end") for a in s.split("|"))]
-        score = sum(look.find("|".join(a for a in s.split("|") if not a.endswith(".end"))) is not None
-                    for s in specs) / len(specs)
-        if score > best_score + 1e-12:
-            best, best_score = scheme, score
-    if best_score < _DETECT_MIN_SCORE:
-        raise UserError(f"cannot tell the joint naming scheme of a skeleton with joints {names[:8]}...; "
-                        f"best match {best!r} finds {best_score:.0%} of its joints. Pass a joint map file "
-                        f"(JSON {{\"TargetJoint\": \"SourceJoint\"}} or two columns)")
-    return best
+                f"composed {self.composed or 'none'}, dropped {self.dropped or 'none'}, root scale {self.scale:.3f}")
 
 
 def load_joint_map(path) -> dict[str, str]:
@@ -521,7 +414,8 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
     eps = 1e-6 * max(src.skeleton.height(), 1e-9)
     pairs = _rest_pairs(target, mapped, rest_t, rest_s, eps)
     C = _rest_corrections(target, mapped, pairs)
-    G_t, have = _mapped_globals(target, mapped, pairs, C, P_s, cv.quat_to_mat(G_s), eps)
+    composed, drive = _composed(src.skeleton, target, mapped)
+    G_t, have = _mapped_globals(target, mapped, pairs, C, P_s, cv.quat_to_mat(G_s), eps, drive)
     if twist not in ("auto", "rest", "hinges", "data"):
         raise ValueError(f"twist must be 'auto', 'rest', 'hinges' or 'data', got {twist!r}")
     upright = bool((C[0] @ np.array([0.0, 0.0, 1.0]))[2] >= np.cos(np.deg2rad(30.0)))
@@ -542,24 +436,72 @@ def retarget(src: Motion, target: Skeleton | None = None, joint_map: dict | None
         if target.names[j] in target.end_sites:
             Gq[:, j] = Gq[:, target.parents[j]]
     local = cv.quat_fix_sign(cv.quat_normalize(local_from_global(target, Gq)), axis=0)
-    report = _report(scheme, src, target, mapped, scale)
+    report = _report(scheme, src, target, mapped, scale, composed)
     meta = dict(src.meta)
     meta["retarget"] = {"scheme": scheme, "scale": float(scale), "missing": report.missing, "dropped": report.dropped,
-                        "foot_pitch_deg": flattened, "twist": twist}
+                        "composed": report.composed, "foot_pitch_deg": flattened, "twist": twist}
     return Motion(target, root, local, src.fps, name=src.name, meta=meta), report
 
 
-def _report(scheme: str, src: Motion, target: Skeleton, mapped: dict[int, int], scale: float) -> RetargetReport:
-    """The :class:`RetargetReport` of a mapping: the joints mapped, the target's missing and the
-    source's dropped ones (end sites aside), the root scale."""
+def _report(scheme: str, src: Motion, target: Skeleton, mapped: dict[int, int], scale: float,
+            composed: dict[str, str] | None = None) -> RetargetReport:
+    """The :class:`RetargetReport` of a mapping: the joints mapped, the target's missing, the
+    source's composed and dropped ones (end sites aside), the root scale."""
     used = set(mapped.values())
+    composed = dict(composed or {})
     return RetargetReport(
         scheme=scheme,
         mapped={target.names[j]: src.skeleton.names[s] for j, s in sorted(mapped.items())},
         missing=[n for j, n in enumerate(target.names) if j not in mapped],
-        dropped=[n for i, n in enumerate(src.skeleton.names) if i not in used and n not in src.skeleton.end_sites],
+        dropped=[n for i, n in enumerate(src.skeleton.names)
+                 if i not in used and n not in src.skeleton.end_sites and n not in composed],
         scale=float(scale),
+        composed=composed,
     )
+
+
+_COMPOSE_INTO = ("Spine", "Spine1", "Spine2", "Spine3", "Neck", "Head")
+"""Target joints whose rotation is taken from the deepest source joint composed into them."""
+
+
+def _source_path(parents, m: int, s: int) -> list[int] | None:
+    """The source joints strictly between ``s`` and its descendant ``m``, top-down; None when ``m``
+    is not below ``s``."""
+    out, k = [], int(parents[m])
+    while k >= 0 and k != s:
+        out.append(k)
+        k = int(parents[k])
+    return out[::-1] if k == s else None
+
+
+def _composed(src_sk: Skeleton, target: Skeleton, mapped: dict[int, int]) -> tuple[dict[str, str], dict[int, int]]:
+    """``({source joint: target joint}, {target joint index: source joint index})``: the unmapped
+    source joints on the chains from each mapped joint ``j`` to its mapped descendants. Those on
+    every such chain (the segment below ``j`` before it branches: Unreal's ``spine_03``,
+    ``neck_02``, CMU's ``lhand``) are composed into ``j``; for a spine, neck or head joint the
+    deepest of them then drives ``j``'s rotation (second dict). Those on one chain only (CMU's
+    ``LHipJoint``, ``lowerneck``) are composed into that chain's mapped joint, whose source global
+    rotation includes theirs."""
+    used = set(mapped.values())
+    into: dict[str, str] = {}
+    drive: dict[int, int] = {}
+    for j, s in sorted(mapped.items()):
+        kids = _mapped_descendants(target, j, mapped)
+        paths = [(m, p) for m in kids if (p := _source_path(src_sk.parents, mapped[m], s)) is not None]
+        if not paths:
+            continue
+        common = []
+        for nodes in zip(*(p for _, p in paths)):
+            if len(set(nodes)) != 1 or nodes[0] in used:
+                break
+            common.append(nodes[0])
+        for m, p in paths:
+            for k in p:
+                if k not in used and src_sk.names[k] not in src_sk.end_sites:
+                    into.setdefault(src_sk.names[k], target.names[j] if k in common else target.names[m])
+        if common and target.names[j] in _COMPOSE_INTO:
+            drive[j] = common[-1]
+    return into, drive
 
 
 def _resolve_map(src: Motion, target: Skeleton, joint_map: dict | None) -> tuple[str, dict]:
@@ -567,7 +509,7 @@ def _resolve_map(src: Motion, target: Skeleton, joint_map: dict | None) -> tuple
     is None, else the given one (its scheme's name if it is a built-in map, 'user' otherwise;
     UserError when it names joints the target lacks)."""
     if joint_map is None:
-        scheme = detect_scheme(src.skeleton.names)
+        scheme = detect_scheme(src.skeleton)
         return scheme, JOINT_MAPS[scheme]
     scheme = next((k for k, v in JOINT_MAPS.items() if v is joint_map), "user")
     unknown = sorted(set(joint_map) - set(target.names))
@@ -579,8 +521,8 @@ def _resolve_map(src: Motion, target: Skeleton, joint_map: dict | None) -> tuple
 
 def _map_joints(src: Motion, target: Skeleton, joint_map: dict) -> dict[int, int]:
     """``{target joint index: source joint index}`` of the map's joints found in the source
-    (:class:`_Names`); UserError when the target root maps to none."""
-    look = _Names(src.skeleton)
+    (:class:`~totalcap.sim.studio.joint_maps.NameLookup`); UserError when the target root maps to none."""
+    look = NameLookup(src.skeleton)
     mapped: dict[int, int] = {}
     for tname, spec in joint_map.items():
         if tname not in target.names:
@@ -677,11 +619,12 @@ def _rest_corrections(target: Skeleton, mapped: dict[int, int], pairs: dict) -> 
 
 
 def _mapped_globals(target: Skeleton, mapped: dict[int, int], pairs: dict, C: dict, P_s: np.ndarray,
-                    Gs_m: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+                    Gs_m: np.ndarray, eps: float, drive: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(G_t (T, Jt, 3, 3), have (Jt,))``: per-frame global rotations of the mapped joints (end
     sites aside) and which joints have one. Two or more rest directions: Kabsch of the source's
-    per-frame directions; otherwise the source's global times ``C_j``, turned so the one
-    direction points where the source's bone does."""
+    per-frame directions; otherwise the source's global (of ``drive[j]``, the deepest composed
+    joint, where given) times ``C_j``, turned so the one direction points where the source's bone
+    does."""
     T, Jt = len(P_s), target.num_joints
     G_t = np.tile(np.eye(3), (T, Jt, 1, 1))
     have = np.zeros(Jt, bool)
@@ -696,7 +639,7 @@ def _mapped_globals(target: Skeleton, mapped: dict[int, int], pairs: dict, C: di
             dirs_t = np.broadcast_to(np.array([p[0] for p in lst]), dirs_s.shape)
             G = _kabsch(dirs_t, dirs_s)
         else:
-            G = Gs_m[:, s] @ C[j]
+            G = Gs_m[:, (drive or {}).get(j, s)] @ C[j]
             if lst:
                 dt, _, (m, mb) = lst[0]
                 cur = G @ dt
@@ -964,11 +907,20 @@ def toe_clearance(src: Motion, report: RetargetReport, fps: float, num_frames: i
                      report.scale * np.maximum(np.interp(t, ts, v) - floor, 0.0) for v in z], -1)
 
 
-def prepare_motion(src: Motion, target: Skeleton, joint_map: dict | None = None, fps: float = 60.0
-                   ) -> tuple[Motion, RetargetReport]:
-    """Retarget (:func:`retarget`), resample to ``fps`` (:func:`resample`), ground (:func:`ground`) and
-    keep the feet's fronts above the floor, no lower than the source's toes (:func:`lift_toes`
-    with :func:`toe_clearance`)."""
+def prepare_motion(src: Motion, target: Skeleton, joint_map: dict | None = None, fps: float = 60.0,
+                   clean: bool = True) -> tuple[Motion, RetargetReport]:
+    """Clean the source (``clean``: :func:`totalcap.sim.studio.source_cleaning.clean_source`, its report
+    in the result's ``meta['source_cleaning']``), retarget (:func:`retarget`), resample to ``fps``
+    (:func:`resample`), ground (:func:`ground`) and keep the feet's fronts above the floor, no lower
+    than the source's toes (:func:`lift_toes` with :func:`toe_clearance`)."""
+    found = None
+    if clean:
+        from totalcap.sim.studio.source_cleaning import clean_source
+
+        src, found = clean_source(src)
     m, rep = retarget(src, target, joint_map)
     g = ground(resample(m, fps))
-    return lift_toes(g, clearance=toe_clearance(src, rep, g.fps, g.num_frames)), rep
+    out = lift_toes(g, clearance=toe_clearance(src, rep, g.fps, g.num_frames))
+    if found is not None:
+        out = replace(out, meta={**out.meta, "source_cleaning": found.to_dict()})
+    return out, rep

@@ -19,7 +19,7 @@ PROCEDURAL = "procedural:"
 
 
 def load_motion(source, skeleton: Skeleton, *, seed: int = 0, seconds: float = 8.0, fps: float = 60.0,
-                joint_map: dict | None = None, draw_on: Skeleton | None = None, **params):
+                joint_map: dict | None = None, draw_on: Skeleton | None = None, ground_contact=None, **params):
     """``(motion, report)``: ``source`` as a Motion on ``skeleton`` at ``fps``.
 
     Sources:
@@ -31,28 +31,42 @@ def load_motion(source, skeleton: Skeleton, *, seed: int = 0, seconds: float = 8
       motion is drawn on ``draw_on`` (default ``skeleton``) and retargeted onto ``skeleton``
       (:func:`totalcap.sim.studio.retarget.prepare_motion`) only where that skeleton differs
       or ``fps`` is not the library's 60; ``report`` is None when it is not.
-    - a BVH file (a path, ``str`` or ``os.PathLike``): read
-      (:func:`totalcap.sim.formats.bvh.read_bvh`) and prepared with ``joint_map``.
+    - a BVH file or an AMC motion (a path, ``str`` or ``os.PathLike``): read
+      (:func:`totalcap.sim.formats.asf_amc.read_motion_file`: an AMC's skeleton is the ASF beside
+      it) and prepared with ``joint_map``.
     - a :class:`~totalcap.sim.core.motion.Motion` (e.g. a BVH read with other units or axes):
       prepared with ``joint_map``.
+
+    A mocap source (a file or a Motion) is cleaned first
+    (:func:`totalcap.sim.studio.source_cleaning.clean_source`: reference frames, NaN, held and
+    outlier frames, teleports; the findings in ``motion.meta['source_cleaning']``) and, with
+    ``ground_contact`` a :class:`~totalcap.sim.studio.humanoid.Humanoid` of ``skeleton``, its stance
+    feet are planted on that humanoid's floor
+    (:func:`totalcap.sim.studio.ground_contact.plant_motion`, ``motion.meta['ground_contact']``).
+    Procedural motions are neither: they are drawn clean, with their feet on the floor.
 
     ``report`` is the :class:`~totalcap.sim.studio.retarget.RetargetReport` of the preparation.
     Raises ValueError for an unknown procedural name; the BVH reader's errors for a bad file.
     """
     from totalcap.sim.studio.retarget import prepare_motion
 
-    if isinstance(source, Motion):
-        return prepare_motion(source, skeleton, joint_map, fps=fps)
     if isinstance(source, str) and source.startswith(PROCEDURAL):
         m = _procedural(source[len(PROCEDURAL):], draw_on or skeleton, seed, seconds, params)
         same = m.skeleton.names == skeleton.names and np.allclose(m.skeleton.offsets, skeleton.offsets)
         if same and abs(m.fps - fps) <= 1e-9:
             return m, None
-        return prepare_motion(m, skeleton, joint_map, fps=fps)
-    if isinstance(source, (str, os.PathLike)):
-        from totalcap.sim.formats.bvh import read_bvh
+        return prepare_motion(m, skeleton, joint_map, fps=fps, clean=False)
+    if isinstance(source, (str, os.PathLike)) and not isinstance(source, Motion):
+        from totalcap.sim.formats.asf_amc import read_motion_file
 
-        return prepare_motion(read_bvh(source), skeleton, joint_map, fps=fps)
+        source = read_motion_file(source)     # BVH, or AMC with the ASF beside it
+    if isinstance(source, Motion):
+        m, rep = prepare_motion(source, skeleton, joint_map, fps=fps)
+        if ground_contact is not None:
+            from totalcap.sim.studio.ground_contact import plant_motion
+
+            m = plant_motion(ground_contact, m)
+        return m, rep
     raise TypeError(f"a motion source is 'procedural:NAME', a BVH path or a Motion, not {type(source).__name__}")
 
 

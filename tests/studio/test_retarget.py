@@ -106,7 +106,8 @@ def test_each_scheme_round_trips_limbs(scheme):
     # where the scheme lacks spine segments, the target bends its longer chain smoothly instead of
     # at one joint: the neck moves by less than a third of (chain length x chest-vs-pelvis bend)
     _, gs = m.fk()
-    err = np.linalg.norm(pt[:, tn.index("Neck")] - ps[:, skel.index(rename["Neck"])], axis=-1)
+    neck = "Neck" if "Neck" in rename else "Spine3"     # 3ds Max Biped's Neck carries the collars: Spine3
+    err = np.linalg.norm(pt[:, tn.index(neck)] - ps[:, skel.index(rename[neck])], axis=-1)
     bend = cv.quat_angle(gs[:, skel.index(rename["Spine3"])], gs[:, skel.index(rename["Spine"])])
     chain = np.linalg.norm(out.skeleton.offsets[[tn.index(j) for j in ("Spine1", "Spine2", "Spine3")]].sum(0))
     assert np.all(err <= 0.35 * chain * bend + 1e-9)

@@ -1,5 +1,6 @@
 """Reference preparation for the physics playback: the kinematic trajectory re-grounded
-(:func:`reference_floor_shift`), its stance feet planted on the floor (:func:`plant_stance_feet`)
+(:func:`reference_floor_shift`), its stance feet planted on the floor
+(:func:`totalcap.sim.studio.ground_contact.plant_stance_feet`, shared with the kinematic playback)
 and heels the reference glides along the floor lifted clear (:func:`clear_gliding_heels`); see
 :mod:`totalcap.sim.studio.physics` for why. All take and change MuJoCo ``qpos (T, nq)`` of the
 humanoid, m and w x y z quaternions, Z up."""
@@ -7,9 +8,9 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from totalcap.sim.core import conventions as cv
+from totalcap.sim.studio.ground_contact import plant_stance_feet
 from totalcap.sim.studio.humanoid import Humanoid
 from totalcap.sim.studio.physics.config import PhysicsConfig
 from totalcap.sim.studio.playback import differentiate_qpos, geom_lowest_z
@@ -43,140 +44,6 @@ def _body_mesh_vertices(humanoid: Humanoid, name: str) -> np.ndarray:
         verts.append(m.geom_pos[g] + np.asarray(m.mesh_vert[a:a + m.mesh_vertnum[m.geom_dataid[g]]], float)
                      @ R.reshape(3, 3).T)
     return np.vstack(verts) if verts else np.zeros((0, 3))
-
-
-def _two_bone(m: mujoco.MjModel, d: mujoco.MjData, hb: int, kb: int, ab: int, hq: int, kq: int,
-              target: np.ndarray) -> None:
-    """Move the ankle (body ``ab``) of the leg hip ``hb`` – knee ``kb`` to ``target`` (world, m),
-    analytically: the knee flexes about its own y axis (the lateral axis of the world-aligned
-    rest frame; positive = the shank swings back) to the hip–target distance (law of cosines,
-    within reach), then the hip turns the leg onto the target by the least rotation. Changes
-    ``d.qpos`` (the hip and knee ball joints at ``hq``, ``kq``) and runs ``mj_kinematics``."""
-    H, K, A = d.xpos[hb].copy(), d.xpos[kb].copy(), d.xpos[ab].copy()
-    l1, l2 = np.linalg.norm(K - H), np.linalg.norm(A - K)
-    dist = np.clip(np.linalg.norm(target - H), abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4)
-    cur = np.arccos(np.clip(np.dot(H - K, A - K) / (l1 * l2), -1.0, 1.0))        # interior knee angle
-    want = np.arccos(np.clip((l1 * l1 + l2 * l2 - dist * dist) / (2 * l1 * l2), -1.0, 1.0))
-    flex = cur - want
-    d.qpos[kq:kq + 4] = cv.quat_mul(d.qpos[kq:kq + 4],
-                                    cv.axis_angle_to_quat(np.array([0.0, 1.0, 0.0]), flex))
-    mujoco.mj_kinematics(m, d)
-    a, b = d.xpos[ab] - H, target - H
-    axis = np.cross(a, b)
-    n = np.linalg.norm(axis)
-    if n > 1e-12:
-        ang = np.arctan2(n, np.dot(a, b))
-        turn = cv.axis_angle_to_quat(axis / n, ang)                  # world rotation, a -> b
-        hip_world = cv.quat_mul(turn, d.xquat[hb])
-        parent = d.xquat[int(m.body_parentid[hb])]
-        d.qpos[hq:hq + 4] = cv.quat_mul(cv.quat_conj(parent), hip_world)
-        mujoco.mj_kinematics(m, d)
-
-
-def plant_stance_feet(humanoid: Humanoid, qpos: np.ndarray, fps: float, stance_height: float = 0.03,
-                      stance_speed: float = 0.3, smooth_s: float = 0.05, max_shift: float = 0.08,
-                      iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Put the reference's stance feet on the floor z = 0; returns ``(root (T,), feet (T, 2))``,
-    the vertical shifts (m) applied to the root and to the left, right foot (``qpos (T, nq)``
-    is changed in place).
-
-    A retargeted clip's stance feet hover over the floor or sink into it by a few centimetres
-    where the source's legs and floor differ from the humanoid's (CMU 131_01 on the default
-    humanoid: a stance foot 25 mm up in single support, another 55 mm down after a landing;
-    the recording's floor also drifts). Played through physics, a hovering stance leaves the
-    body in free fall (both feet off the floor: 10 % of that clip's frames, unplanted) and it
-    lands hard;
-    a sinking foot is stopped by the floor at the speed the reference drove it down. Here a
-    foot is in stance where its lowest point is below ``stance_height`` (m) and moves slower
-    than ``stance_speed`` (m/s). Per frame with a stance foot, the root
-    moves vertically so that the highest stance foot touches the floor (interpolated across
-    frames without one, so a jump or a flight phase keeps its height profile), and every
-    other stance foot is raised by shortening its leg (the knee flexed to the hip–ankle
-    distance and the hip turned onto the target, analytically, then hip and knee flexion
-    refined by ``iterations`` damped least-squares steps on the foot's position), and the ankle
-    restores the foot's orientation. Both shifts are smoothed over ``smooth_s`` (Gaussian
-    σ, s) and capped at ``max_shift`` (m). A foot in the air is carried by the root shift
-    only.
-    """
-    m = humanoid.model
-    T = len(qpos)
-    root_shift, foot_shift = np.zeros(T), np.zeros((T, 2))
-    if T < 3:
-        return root_shift, foot_shift
-    z, stance = _stance_feet(humanoid, qpos, fps, stance_height, stance_speed)
-    sigma = max(smooth_s * fps, 1e-6)
-    any_st = stance.any(axis=1)
-    if not any_st.any():
-        return root_shift, foot_shift
-    top = np.where(stance, z, -np.inf).max(axis=1)                                # highest stance foot
-    idx = np.flatnonzero(any_st)
-    root_shift = np.clip(gaussian_filter1d(np.interp(np.arange(T), idx, -top[idx]), sigma, mode="nearest"),
-                         -max_shift, max_shift)
-    qpos[:, 2] += root_shift
-    zr = z + root_shift[:, None]
-    foot_shift = np.clip(gaussian_filter1d(np.where(stance, -zr, 0.0), sigma, axis=0, mode="nearest"),
-                         -max_shift, max_shift)
-    foot_shift[np.abs(foot_shift) < 1e-4] = 0.0
-    d = mujoco.MjData(m)
-    for f, side in enumerate(("Left", "Right")):
-        _raise_feet(humanoid, d, qpos, side, foot_shift[:, f], iterations)
-    return root_shift, foot_shift
-
-
-def _stance_feet(humanoid: Humanoid, qpos: np.ndarray, fps: float, stance_height: float,
-                 stance_speed: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(z (T, 2), stance (T, 2))``: the lowest point of the left, right foot (m above the floor)
-    and whether the foot is in stance (lower than ``stance_height``, slower than ``stance_speed``),
-    for the trajectory ``qpos (T, nq)``."""
-    m = humanoid.model
-    d = mujoco.MjData(m)
-    T = len(qpos)
-    fb = [humanoid.body_ids[n] for n in ("LeftFoot", "RightFoot")]
-    geoms = [[g for g in humanoid.body_geom_ids if int(m.geom_bodyid[g]) == b] for b in fb]
-    z = np.empty((T, 2))                                 # each foot's lowest point, m
-    xy = np.empty((T, 2, 2))                             # and its body origin, horizontally
-    for i in range(T):
-        d.qpos[:] = qpos[i]
-        mujoco.mj_kinematics(m, d)
-        z[i] = [geom_lowest_z(m, d, g).min() for g in geoms]
-        xy[i] = d.xpos[fb, :2]
-    speed = np.linalg.norm(np.gradient(xy, 1.0 / fps, axis=0), axis=-1)           # (T, 2)
-    speed = np.hypot(speed, np.gradient(z, 1.0 / fps, axis=0))                      # and vertically
-    return z, (z < stance_height) & (speed < stance_speed)
-
-
-def _raise_feet(humanoid: Humanoid, d: mujoco.MjData, qpos: np.ndarray, side: str, shift: np.ndarray,
-                iterations: int) -> None:
-    """Move the ``side`` ("Left", "Right") foot of ``qpos (T, nq)`` (in place) up by ``shift (T,)``
-    (m) where it is not zero: the leg by :func:`_two_bone`, refined by ``iterations`` damped
-    least-squares steps of hip and knee flexion on the foot's position, the foot's orientation
-    kept by the ankle."""
-    m = humanoid.model
-    fb = humanoid.body_ids[f"{side}Foot"]
-    hip, knee, ankle = (m.joint(f"{side}{j}") for j in ("UpLeg", "Leg", "Foot"))
-    hb, kb = int(m.jnt_bodyid[hip.id]), int(m.jnt_bodyid[knee.id])
-    hq, kq, aq = (int(j.qposadr[0]) for j in (hip, knee, ankle))
-    cols = [int(hip.dofadr[0]) + k for k in range(3)] + [int(knee.dofadr[0]) + 1]   # knee: flexion (y)
-    jp = np.zeros((3, m.nv))
-    dq = np.zeros(m.nv)
-    for i in np.flatnonzero(shift):
-        d.qpos[:] = qpos[i]
-        mujoco.mj_kinematics(m, d)
-        target = d.xpos[fb] + [0.0, 0.0, shift[i]]
-        quat = d.xquat[fb].copy()
-        _two_bone(m, d, hb, kb, fb, hq, kq, target)
-        for _ in range(iterations):          # refine (the leg is bent now: no singularity)
-            e = target - d.xpos[fb]
-            if np.linalg.norm(e) < 1e-5:
-                break
-            mujoco.mj_jacBody(m, d, jp, None, fb)
-            J = jp[:, cols]
-            dq[:] = 0.0
-            dq[cols] = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), e)
-            mujoco.mj_integratePos(m, d.qpos, dq, 1.0)
-            mujoco.mj_kinematics(m, d)
-        d.qpos[aq:aq + 4] = cv.quat_mul(cv.quat_conj(d.xquat[kb]), quat)     # the foot's orientation back
-        qpos[i] = d.qpos
 
 
 def clear_gliding_heels(humanoid: Humanoid, qpos: np.ndarray, fps: float, glide_speed: float,
