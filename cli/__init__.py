@@ -27,7 +27,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mattes": ("totalcap.cli.commands.mattes", "matte videos from real TotalCapture camera videos by background subtraction"),
     "train": ("totalcap.cli.commands.train", "train the CNN, both TSP LSTMs and the fusion layer on a dataset"),
     "evaluate": ("totalcap.cli.commands.evaluate", "the paper's table (PVH, IMU, TSP, fused) on a dataset, in mm"),
+    "capture": ("totalcap.cli.commands.capture", "the estimated motion of every sequence as files: TotalCapture "
+                "text, BVH, npz, CSV (no ground truth needed)"),
     "study": ("totalcap.cli.commands.study", "ablations (cameras, PVH resolution, training volume) and noise-robustness curves"),
+    "replay": ("totalcap.cli.commands.replay", "the studio plays a recording's ground truth: simulated mattes and IMUs beside the real IMU stream"),
+    "fidelity": ("totalcap.cli.commands.fidelity", "real vs simulated IMU for the same motion, per sensor: table, PNG, JSON, fitted noise preset"),
+    "view": ("totalcap.cli.commands.view", "a Rerun recording (.rrd) of one sequence: cameras, skeletons, IMU traces, error"),
 }
 
 # name -> ((argument dest, "dir" | "file"), ...): what each command writes, checked before it runs
@@ -40,7 +45,11 @@ OUTPUTS: dict[str, tuple[tuple[str, str], ...]] = {
     "mattes": (("out", "dir"),),
     "train": (("out", "dir"),),
     "evaluate": (("json", "file"),),
+    "capture": (("out", "dir"),),
     "study": (("out", "dir"),),
+    "view": (("out", "file"),),
+    "replay": (("out", "dir"),),
+    "fidelity": (("json", "file"), ("fit", "file"), ("png", "file")),
 }
 
 

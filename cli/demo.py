@@ -7,7 +7,9 @@
 2. Runs the bundled model (or ``--model``) and prints the paper's table.
 3. Writes ``skeleton.png`` (one frame: the predicted skeleton over the ground truth
    on one camera's matte, and from the side) and ``skeleton.mp4`` (a few seconds of
-   the same), and says where everything is.
+   the same) from the captured motion of the walking sequences, written to ``capture/``
+   (:func:`totalcap.estimator.capture.capture_dataset`, what ``totalcap capture`` writes), and says
+   where everything is.
 """
 from __future__ import annotations
 
@@ -16,100 +18,25 @@ from pathlib import Path
 
 import numpy as np
 
-from totalcap.sim.core.topology import TC_JOINTS, TC_PARENTS, TEST_SEQUENCES
-
-BONES = [(TC_JOINTS.index(c), TC_JOINTS.index(p)) for c, p in TC_PARENTS.items() if p is not None]
-GT_COLOR = (80, 200, 80)      # BGR green
-PRED_COLOR = (60, 60, 235)    # BGR red
-
-
-def _draw_skeleton(img, uv, color, thickness=2):
-    import cv2
-
-    for a, b in BONES:
-        pa, pb = uv[a], uv[b]
-        if np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)):
-            cv2.line(img, tuple(int(round(x)) for x in pa), tuple(int(round(x)) for x in pb), color, thickness,
-                     cv2.LINE_AA)
-    for p in uv:
-        if np.all(np.isfinite(p)):
-            cv2.circle(img, tuple(int(round(x)) for x in p), thickness + 1, color, -1, cv2.LINE_AA)
-
-
-def render_frame(matte: np.ndarray, cam, gt: np.ndarray, pred: np.ndarray | None, scale: int = 2,
-                 label: str = "") -> np.ndarray:
-    """One picture (BGR uint8): left, the matte of ``cam`` with both skeletons projected;
-    right, a side view (world Y-Z plane) of both skeletons. ``gt``, ``pred`` ``(21, 3)`` metres."""
-    import cv2
-
-    from totalcap.sim.core.camera import look_at
-
-    H, W = matte.shape
-    # crop the matte around the subject (a square twice the ground truth's projected height)
-    uv = cam.project(gt)[0]
-    ok = np.isfinite(uv).all(axis=1)
-    if ok.any():
-        lo, hi = uv[ok].min(0), uv[ok].max(0)
-        half = max(0.5 * (hi[1] - lo[1]) * 1.6, 16.0)
-        cx, cy = 0.5 * (lo + hi)
-    else:
-        half, cx, cy = H / 2, W / 2, H / 2
-    half = min(half, H / 2)
-    x0, y0 = cx - half * W / H, cy - half
-    zoom = H / (2 * half)
-    A = np.array([[zoom * scale, 0, -x0 * zoom * scale], [0, zoom * scale, -y0 * zoom * scale]])
-    left = cv2.warpAffine(cv2.cvtColor(matte, cv2.COLOR_GRAY2BGR), A, (W * scale, H * scale),
-                          flags=cv2.INTER_NEAREST)
-    to_panel = lambda p: cam.project(p)[0] * zoom * scale - np.array([x0, y0]) * zoom * scale
-    _draw_skeleton(left, to_panel(gt), GT_COLOR)
-    if pred is not None:
-        _draw_skeleton(left, to_panel(pred), PRED_COLOR)
-    # side view: a virtual camera on the subject's left, aimed at the ground-truth pelvis
-    c = gt[0]
-    side = look_at("side", c + np.array([0.0, 4.0, 0.0]), c, W * scale, H * scale, f=H * scale * 1.9)
-    right = np.full_like(left, 245)
-    _draw_skeleton(right, side.project(gt)[0], GT_COLOR)
-    if pred is not None:
-        _draw_skeleton(right, side.project(pred)[0], PRED_COLOR)
-    img = np.concatenate([left, right], axis=1)
-    cv2.putText(img, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
-    cv2.putText(img, "ground truth", (W * scale + 8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, GT_COLOR, 1, cv2.LINE_AA)
-    cv2.putText(img, "Fused-DL", (W * scale + 8, 40), cv2.FONT_HERSHEY_SIMPLEX, 0.5, PRED_COLOR, 1, cv2.LINE_AA)
-    return img
+from totalcap.sim.core.topology import TEST_SEQUENCES
 
 
 def write_media(seq, pred: np.ndarray, out_dir: Path, cam_name: str = "cam1", seconds: float = 4.0,
                 row: str = "Fused-DL") -> tuple[Path, Path]:
-    """``skeleton.png`` (the middle frame) and ``skeleton.mp4`` (``seconds`` from the start) in ``out_dir``."""
-    import cv2
-
-    from totalcap.sim.core.errors import atomic_path
-    from totalcap.sim.formats.totalcapture import iter_mattes
+    """``skeleton.png`` (the middle frame) and ``skeleton.mp4`` (``seconds`` from the start) in ``out_dir``:
+    ``pred`` (red) over the ground truth (green) on ``cam_name``'s matte, and from the side
+    (:func:`totalcap.cli.video.write_skeleton_video`)."""
+    from totalcap.cli.video import write_skeleton_video
 
     cam = next(c for c in seq.cameras if c.name == cam_name)
     gt = np.asarray(seq.gt_pos, float)
     T = min(len(gt), len(pred))
-    n_vid = min(T, int(seconds * seq.fps))
-    mid = T // 2
     png = out_dir / "skeleton.png"
     mp4 = out_dir / "skeleton.mp4"
-    writer = None
-    with atomic_path(mp4, suffix=".mp4") as tmp:
-        for i, m in enumerate(iter_mattes(seq, cams=[cam_name])):
-            if i >= max(n_vid, mid + 1):
-                break
-            p = pred[i] if np.all(np.isfinite(pred[i])) else None
-            img = render_frame(m[0], cam, gt[i], p, label=f"{seq.subject}/{seq.seq} {cam_name} frame {i}")
-            if i < n_vid:
-                if writer is None:
-                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(seq.fps),
-                                             (img.shape[1], img.shape[0]))
-                writer.write(img)
-            if i == mid:
-                with atomic_path(png, suffix=".png") as tp:
-                    cv2.imwrite(str(tp), img)
-        if writer is not None:
-            writer.release()
+    write_skeleton_video(mp4, pred[:T], cam, seq.matte_paths[cam_name], fps=seq.fps, gt=gt[:T],
+                         start=seq.offsets.get("video", 0), stop=int(seconds * seq.fps),
+                         title=f"{seq.subject}/{seq.seq} {cam_name}", row=row, still=(T // 2, png),
+                         panel_height=2 * cam.height)
     return png, mp4
 
 
@@ -135,20 +62,28 @@ def run_demo(out: str | Path = "totalcap_demo", model: str = "bundled", seed: in
     doc = evaluate(data, mdl, split="test", log=None)
     print_report(doc, log)
     save_json(out / "results.json", doc)
-    log("[3/3] drawing the skeletons")
+    log(f"[3/3] writing the captured motion of the walking sequences (as `totalcap capture` does) -> "
+        f"{out / 'capture'}; drawing the skeletons")
+    from totalcap.sim.formats import layout
+    from totalcap.sim.formats.capture import read_joints_npz
     from totalcap.sim.formats.totalcapture import discover, load_sequence
 
-    from totalcap.estimator.model import run_sequence
-    from totalcap.estimator.pvh import PVHCache
+    from totalcap.estimator.capture import capture_dataset
 
-    ref = next(r for r in discover(data) if r.seq.lower().startswith("walking"))
+    walks = [r for r in discover(data) if r.seq.lower().startswith("walking")]
+    capture_dataset(data, out / "capture", mdl, sequences=sorted({r.seq for r in walks}), log=None,
+                    model_name=str(model))
+    ref = walks[0]
     seq = load_sequence(data, ref.subject, ref.seq)
-    res = run_sequence(mdl, seq, cache=PVHCache(data / ".pvh_cache"))
-    pred = res.rows["fused_dl"] if res.rows["fused_dl"] is not None else res.rows["pvh"]
+    rows = out / "capture" / ref.subject / ref.seq
+    row = "fused_dl" if (rows / "fused_dl").is_dir() else "pvh"
+    pred = read_joints_npz(rows / row / layout.CAPTURE_NPZ)["joints"]
     png, mp4 = write_media(seq, pred, out)
     log(f"\ndone in {time.perf_counter() - t0:.0f} s. Outputs in {out}/:")
     log(f"  results.json   the table above as JSON")
     log(f"  skeleton.png   predicted (red) over ground-truth (green) skeleton, {seq.subject}/{seq.seq}")
     log(f"  skeleton.mp4   the same as a short video")
+    log(f"  capture/       the estimated motion of the walking sequences: S<n>/<seq>/<row>/ gt_skel_gbl_pos.txt, "
+        f"gt_skel_gbl_ori.txt, skeleton.bvh, joints.npz, joints.csv; S<n>/<seq>/summary.json")
     log(f"  data/          the synthetic capture (TotalCapture layout: mattes, IMUs, ground truth)")
     return doc

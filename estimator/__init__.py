@@ -32,11 +32,15 @@ _EXPORTS = {
     "Grid": "pvh", "PVHConfig": "pvh", "CameraArray": "pvh", "sequence_volumes": "volumetric",
     # frame by frame
     "LiveEstimator": "streaming", "LiveFrame": "streaming", "run_live": "streaming",
+    # the estimated motion as files
+    "capture_dataset": "capture", "capture_sequence": "capture",
+    # simulated against real IMUs
+    "compare_imu": "fidelity", "fit_error_model": "fidelity",
     # training
     "TrainingConfig": "train", "load_config": "train",
 }
-_SUBMODULES = ("contact", "evaluate", "fusion", "inertial", "metrics", "model", "pvh", "streaming", "temporal",
-               "train", "volumetric")
+_SUBMODULES = ("capture", "contact", "evaluate", "fidelity", "fusion", "inertial", "metrics", "model", "pvh", "streaming",
+               "temporal", "train", "volumetric")
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS, _SUBMODULES)
 __all__ = ["__version__", *__all__]

@@ -289,9 +289,14 @@ class LiveEstimator:
         return cls(model, cams or None, skel, q_ref, q_ib, device=device, foot=foot)
 
 
-def run_live(model: TotalCaptureModel, seq, *, cameras=None, device: str = "cpu") -> SequenceOutput:
+def run_live(model: TotalCaptureModel, seq, *, cameras=None, device: str = "cpu",
+             latency: list | None = None) -> SequenceOutput:
     """Stream a whole dataset sequence through :class:`LiveEstimator` frame by frame and collect
-    the rows like :func:`~totalcap.estimator.model.run_sequence` (``rows[name] (T, 21, 3)`` metres)."""
+    the rows like :func:`~totalcap.estimator.model.run_sequence` (``rows[name] (T, 21, 3)`` metres).
+    ``latency``: a list that gets, per frame, the seconds :meth:`LiveEstimator.step` took (from the
+    frame's decoded mattes and IMU sample to every row)."""
+    import time
+
     from totalcap.sim.formats.totalcapture import iter_mattes
 
     live = LiveEstimator.for_sequence(model, seq, cameras, device)
@@ -311,7 +316,10 @@ def run_live(model: TotalCaptureModel, seq, *, cameras=None, device: str = "cpu"
     frames = []
     for t in range(T):
         m = next(mattes) if mattes is not None else None
+        t0 = time.perf_counter()
         frames.append(live.step(m, None if q is None else q[t], None if valid is None else valid[t]))
+        if latency is not None:
+            latency.append(time.perf_counter() - t0)
     rows = {k: (None if not frames or frames[0].rows[k] is None else np.stack([f.rows[k] for f in frames]))
             for k in ROW_NAMES}
     vis_ok = np.array([f.vis_ok for f in frames]) if live.visual is not None else None

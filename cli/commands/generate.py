@@ -27,7 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                       "the built-in TotalCapture-like 8-camera rig)")
     p.add_argument("--resolution", type=_resolution, default=(480, 270), metavar="WxH",
                    help="matte resolution (default 480x270)")
-    p.add_argument("--imu-noise", choices=("none", "xsens", "harsh"), default="xsens")
+    p.add_argument("--imu-noise", type=opt.text, default="xsens", metavar="none|xsens|harsh|PRESET.json",
+                   help="IMU error model: a preset name, or a preset file such as `totalcap fidelity --fit` writes "
+                        "(default xsens)")
     p.add_argument("--matte-noise", choices=("none", "default", "harsh"), default="default")
     p.add_argument("--seed", type=opt.seed, default=0)
     p.add_argument("--max-frames", type=opt.frames, metavar="N", help="cap every sequence at N frames")
@@ -49,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sequences", type=opt.text, metavar="LIST",
                    help="only these sequences, comma-separated (e.g. walking2,freestyle3,acting3)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--ground-contact", choices=("on", "off"), default="on",
+                   help="plant the stance feet of mocap motions on the floor in playback (default on; "
+                        "'off' in the manifest's config)")
     p.add_argument("--physics", action="store_true",
                    help="physics playback (floor contact, heel strikes; ground truth = the simulated body) "
                         "instead of kinematic; an untrackable motion falls back to kinematic with a warning")
@@ -63,12 +68,21 @@ def run(args) -> int:
         raise UserError("--workers must be at least 1")
     if args.sequences is not None and not all(s.strip() for s in args.sequences.split(",")):
         raise UserError(f"--sequences {args.sequences!r}: an empty name in the list")
+    imu_noise = args.imu_noise
+    if imu_noise not in ("none", "xsens", "harsh"):
+        from pathlib import Path
+
+        from totalcap.sim.studio.imu import read_imu_preset
+
+        if not Path(imu_noise).is_file():
+            raise UserError(f"--imu-noise {imu_noise!r}: neither none, xsens, harsh nor a preset file")
+        imu_noise = read_imu_preset(imu_noise)
     cfg = GenerateConfig(motions=tuple(args.motions), out=args.out, subjects=args.subjects, rig=args.rig,
                          first_subject=args.first_subject,
                          sequences=tuple(s.strip().lower() for s in args.sequences.split(",")) if args.sequences else None,
-                         resolution=tuple(args.resolution), imu_noise=args.imu_noise, matte_noise=args.matte_noise,
+                         resolution=tuple(args.resolution), imu_noise=imu_noise, matte_noise=args.matte_noise,
                          seed=args.seed, max_frames=args.max_frames, seconds=args.seconds, quat_order=args.quat_order,
-                         physics=args.physics)
+                         physics=args.physics, ground_contact=args.ground_contact == "on")
     t0 = time.perf_counter()
     from totalcap.sim.studio.engines import make_engine
 

@@ -6,6 +6,7 @@ One module per format, over one reading layer and one layout:
   (every problem a :class:`~totalcap.sim.core.errors.FormatError` naming file, line, field);
 * :mod:`~totalcap.sim.formats.layout` — every file name of the TotalCapture dataset layout;
 * :mod:`~totalcap.sim.formats.bvh` — BVH motion files;
+* :mod:`~totalcap.sim.formats.asf_amc` — Acclaim ASF/AMC (CMU, HDM05), read as a BVH;
 * :mod:`~totalcap.sim.formats.totalcapture` — ground truth, ``.sensors``, IMU calibrations,
   ``manifest.json``, discovery and loading of a sequence;
 * :mod:`~totalcap.sim.formats.calibration` — ``calibration.cal``;
@@ -21,6 +22,7 @@ Example::
     seq = load_sequence("data", ref.subject, ref.seq)   # gt_pos (T, 21, 3) m, Z up
     motion = read_bvh("walk.bvh")                       # metres, Z up, quaternions w x y z
 """
+from totalcap.sim.formats.asf_amc import parse_asf_amc, read_asf_amc, read_motion_file
 from totalcap.sim.formats.bvh import parse_bvh, read_bvh, write_bvh
 from totalcap.sim.formats.calibration import read_calibration, write_calibration
 from totalcap.sim.formats.mattes import MatteReader, MatteWriter, read_matte_video, write_matte_video
@@ -42,7 +44,7 @@ from totalcap.sim.formats.totalcapture import (
 from totalcap.sim.formats.xsens import read_xsens_export
 
 __all__ = [
-    "parse_bvh", "read_bvh", "write_bvh",
+    "parse_bvh", "read_bvh", "write_bvh", "parse_asf_amc", "read_asf_amc", "read_motion_file",
     "read_calibration", "write_calibration",
     "MatteReader", "MatteWriter", "read_matte_video", "write_matte_video",
     "Sequence", "SequenceRef", "discover", "iter_mattes", "load_sequence", "read_gt_ori", "read_gt_pos",

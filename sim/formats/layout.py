@@ -24,6 +24,12 @@ CALIBRATION = "calibration.cal"
 SHARD_RECORD = "shard.json"
 GT_POS = "gt_skel_gbl_pos.txt"
 GT_ORI = "gt_skel_gbl_ori.txt"
+CAPTURE_BVH = "skeleton.bvh"
+CAPTURE_NPZ = "joints.npz"
+CAPTURE_CSV = "joints.csv"
+CAPTURE_SUMMARY = "summary.json"
+"""``totalcap capture`` writes OUT/S1/acting1/<row>/{gt_skel_gbl_pos.txt, gt_skel_gbl_ori.txt, skeleton.bvh,
+joints.npz, joints.csv} and OUT/S1/acting1/summary.json."""
 
 SEQ_PATTERN = r"[a-z]+\d+"
 """A sequence name: lower-case letters then digits."""
@@ -50,6 +56,17 @@ def matte_name(subject: str, seq: str, cam: int | str) -> str:
     """``TC_<subject>_<seq>_cam<k>_matte.mkv``; ``cam`` is ``k`` or ``'cam<k>'``."""
     k = cam[3:] if isinstance(cam, str) and cam.lower().startswith("cam") else cam
     return f"TC_{subject}_{seq}_cam{k}_matte.mkv"
+
+
+def capture_video_name(cam: str) -> str:
+    """``skeleton_<cam>.mp4``: ``totalcap capture --video CAM``'s video, in OUT/S<n>/<seq>/."""
+    return f"skeleton_{cam}.mp4"
+
+
+def simulated_sensors_name(seq: str) -> str:
+    """``<seq>_Xsens_AuxFields_simulated.sensors.sim``: a replay's simulated IMU stream (the
+    ``.sensors`` format, named so that no reader takes it for the recording's real stream)."""
+    return f"{seq}_Xsens_AuxFields_simulated.sensors.sim"
 
 
 def import_record_name(seq: str) -> str:

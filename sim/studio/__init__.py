@@ -13,9 +13,11 @@ the renderer load only when a name that needs them is asked for)::
     motion, _ = load_motion("procedural:walking1", h.skeleton, seconds=4.0)
 
 Modules: :mod:`.humanoid` (body shapes, the MJCF humanoid), :mod:`.motions` (the procedural
-library), :mod:`.sources` (one loader for procedural and BVH motions), :mod:`.retarget`,
-:mod:`.playback` (kinematic), :mod:`.physics`, :mod:`.imu`, :mod:`.render`, :mod:`.rig`,
-:mod:`.generate` and :mod:`.engines` (where shards run).
+library), :mod:`.sources` (one loader for procedural and BVH motions), :mod:`.retarget`
+(its joint maps: :mod:`.joint_maps`; the source cleaned first: :mod:`.source_cleaning`),
+:mod:`.playback` (kinematic; its feet on the floor: :mod:`.ground_contact`), :mod:`.physics`, :mod:`.imu`, :mod:`.render`, :mod:`.rig`,
+:mod:`.generate` and :mod:`.engines` (where shards run), :mod:`.replay` (a recording's ground truth played
+in the studio).
 """
 from __future__ import annotations
 
@@ -30,11 +32,14 @@ _EXPORTS = {
     "compile_humanoid": "humanoid", "random_shape": "humanoid",
     "library": "motions",
     "prepare_motion": "retarget", "retarget_motion": "retarget",
+    "JOINT_MAPS": "joint_maps", "match_scheme": "joint_maps",
     "iter_playback": "playback",
+    "clean_source": "source_cleaning", "plant_motion": "ground_contact",
     "PhysicsConfig": "physics", "PhysicsPlayback": "physics", "PhysicsTrackingError": "physics",
     "ImuSimulator": "imu",
     "SilhouetteRenderer": "render",
     "default_rig": "rig", "load_rig": "rig",
+    "ReplayConfig": "replay", "replay_dataset": "replay",
 }
 """Public name -> the module of this package that defines it."""
 

@@ -14,8 +14,8 @@ Layout written under ``OUT`` (see :mod:`totalcap.sim.formats.totalcapture` for t
                                          the manifest)
     manifest.json                        config, versions, subjects, per-shard records, sha256
     S1/acting1/gt_skel_gbl_pos.txt       inches, Vicon Y up
-    S1/acting1/gt_skel_gbl_ori.txt       Vicon frame, rest = identity, x y z w (manifest key
-                                         ``gt_ori_quat_order``)
+    S1/acting1/gt_skel_gbl_ori.txt       Vicon frame, the real files' bone frames ('tc-solved'), x y z w
+                                         (manifest keys ``gt_ori_convention``, ``gt_ori_quat_order``)
     S1/acting1/acting1_Xsens_AuxFields.sensors, s1_acting1_Xsens.sensors
     S1/acting1/s1_acting1_calib_imu_ref.txt, s1_acting1_calib_imu_bone.txt
     S1/acting1/acting1_ZXY_Yup.bvh       the played motion on the subject's skeleton (inches, Y up,
@@ -96,6 +96,11 @@ class GenerateConfig:
             contact, heel strikes) instead of kinematically; ground truth is then the simulated
             body. A shard whose motion cannot be tracked falls back to kinematic playback with a
             warning in its record (``playback``).
+        ground_contact: plant the stance feet of mocap motions on the floor
+            (:func:`totalcap.sim.studio.ground_contact.plant_motion`; each shard's record has what it did
+            under ``motion.meta.ground_contact``); procedural motions are drawn with their feet on
+            the floor and are left as they are. In the manifest's config only when off, so that the
+            config digest of a dataset made before the option existed is unchanged.
     """
 
     motions: tuple[str, ...] = ("procedural",)
@@ -115,9 +120,12 @@ class GenerateConfig:
     physics: bool = False
     first_subject: int = 1
     sequences: tuple[str, ...] | None = None
+    ground_contact: bool = True
 
     def to_json(self) -> dict:
         d = asdict(self)
+        if d["ground_contact"]:
+            d.pop("ground_contact")
         d["motions"] = list(self.motions)
         d["resolution"] = list(self.resolution)
         d["sequences"] = None if self.sequences is None else list(self.sequences)
@@ -224,11 +232,11 @@ def _bvh_files(paths) -> list[Path]:
     for p in paths:
         p = Path(p)
         if p.is_dir():
-            out += sorted(q for q in p.rglob("*") if q.suffix.lower() == ".bvh" and q.is_file())
+            out += sorted(q for q in p.rglob("*") if q.suffix.lower() in (".bvh", ".amc") and q.is_file())
         elif p.is_file():
             out.append(p)
         else:
-            raise UserError(f"--motions: {p} is neither 'procedural', a BVH file nor a folder")
+            raise UserError(f"--motions: {p} is neither 'procedural', a BVH or AMC file nor a folder")
     seen, uniq = set(), []
     for p in out:
         r = p.resolve()
@@ -240,8 +248,10 @@ def _bvh_files(paths) -> list[Path]:
 
 def plan_shards(cfg: GenerateConfig) -> tuple[list[Shard], list[dict]]:
     """All shards of ``cfg`` (subjects in order, then sequences) and the motions skipped
-    (``[{'source', 'error'}]``: BVH files that do not parse, with file and line)."""
-    from totalcap.sim.formats.bvh import parse_bvh
+    (``[{'source', 'error'}]``: BVH or AMC files that do not parse, with file and line, or whose
+    joint names no built-in scheme fits, with the reason)."""
+    from totalcap.sim.formats.asf_amc import parse_motion_file
+    from totalcap.sim.studio.joint_maps import match_scheme
 
     if cfg.subjects < 1 or cfg.first_subject < 1:
         raise UserError("--subjects and --first-subject must be at least 1")
@@ -257,9 +267,13 @@ def plan_shards(cfg: GenerateConfig) -> tuple[list[Shard], list[dict]]:
             seqs.append((name, f"procedural:{name}", int(round(cfg.seconds * cfg.fps))))
     for p in _bvh_files(bvh_inputs):
         try:
-            b = parse_bvh(p)
-        except (FormatError, UnicodeDecodeError, OSError) as e:
+            b, _ = parse_motion_file(p)
+        except (FormatError, UserError, UnicodeDecodeError, OSError) as e:   # no ASF beside an AMC: UserError
             skipped.append({"source": str(p), "error": str(e)})
+            continue
+        match = match_scheme(b.skeleton())
+        if not match.usable:
+            skipped.append({"source": str(p), "error": f"{p}: cannot be retargeted: {match.reason}"})
             continue
         kind = guess_kind(p.stem)
         counts[kind] += 1
@@ -313,7 +327,10 @@ def _load_motion(cfg: GenerateConfig, shard: Shard, skel):
                              seconds=float(cfg.seconds), fps=cfg.fps,
                              draw_on=subject_shape(cfg, shard.subject_index).skeleton())
     else:
-        m, rep = load_motion(shard.source, skel, fps=cfg.fps)
+        from totalcap.sim.studio.humanoid import compile_humanoid
+
+        hum = compile_humanoid(subject_shape(cfg, shard.subject_index)) if cfg.ground_contact else None
+        m, rep = load_motion(shard.source, skel, fps=cfg.fps, ground_contact=hum)
     if cfg.max_frames:
         m = m.slice(0, int(cfg.max_frames))
     if cfg.center:
@@ -363,7 +380,8 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
 
     from totalcap.sim.formats.bvh import write_bvh
     from totalcap.sim.formats.mattes import MatteWriter
-    from totalcap.sim.formats.totalcapture import GroundTruthWriter, SensorsWriter, write_imu_calibration
+    from totalcap.sim.formats.totalcapture import (GroundTruthWriter, SensorsWriter, bone_calibration_from_internal,
+                                                   imu_calibration_to_internal, write_imu_calibration)
     from totalcap.sim.studio.humanoid import compile_humanoid
     from totalcap.sim.studio.imu import ImuSimulator
     from totalcap.sim.studio.playback import iter_playback
@@ -410,6 +428,8 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
         renderer = None
         q_ref, q_ib = imu.calibration()
         write_imu_calibration(tmp / names["calib_ref"], q_ref, sensors)
+        # the bone frames of the orientation file (tc-solved): R_bone_file = R_ref R_imu R_ibᵀ holds
+        q_ib = bone_calibration_from_internal(imu_calibration_to_internal(q_ib), sensors)
         write_imu_calibration(tmp / names["calib_bone"], q_ib, sensors)
         write_bvh(tmp / names["bvh"], phys.simulated_motion() if physics else motion, up="y", unit_m=cv.INCH,
                   rotation_order="ZXY")   # physics: the simulated body, as the ground truth
@@ -607,9 +627,11 @@ def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]
         "versions": _versions(),
         "fps": cfg.fps,
         "gt_ori_quat_order": cfg.quat_order,
+        "gt_ori_convention": "tc-solved",
         "conventions": {
             "gt_skel_gbl_pos.txt": "inches, Vicon world Y up",
-            "gt_skel_gbl_ori.txt": f"global joint rotations in the Vicon Y-up frame, rest pose = identity, "
+            "gt_skel_gbl_ori.txt": f"global joint rotations in the Vicon Y-up frame, bone frames of the solved "
+                                   f"skeleton's rest pose (tc-solved: X right, Y back, Z down), "
                                    f"quaternion order {cfg.quat_order}",
             "sensors": "quat w x y z sensor->Xsens global (Z up, X magnetic north); acc m/s^2 sensor frame incl. "
                        "gravity; gyro rad/s; mag in Earth-field units; a lost sample repeats the previous one",

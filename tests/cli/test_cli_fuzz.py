@@ -51,6 +51,10 @@ BASE = {
     "train": ["train", "--data", "DATA", "--out", "OUT", "--quiet"],
     "evaluate": ["evaluate", "--data", "DATA", "--quiet"],
     "study": ["study", "--data", "DATA", "--what", "cameras", "--out", "OUT", "--quiet"],
+    "view": ["view", "DATA", "--sequence", "S1/walking2", "--images", "none", "--out", "OUT/v.rrd"],
+    "capture": ["capture", "--data", "DATA", "--out", "OUT", "--rows", "imu", "--format", "npz", "--quiet"],
+    "replay": ["replay", "--data", "DATA", "--out", "OUT", "--resolution", "16x9"],
+    "fidelity": ["fidelity", "--data", "DATA", "--sim", "DATA", "--png", "OUT/f.png"],
 }
 OUT_OPTS = ["MISSING/../FILE/sub", "FILE", "/proc/totalcap"]   # under a regular file, a file, unwritable
 BAD = {
@@ -66,7 +70,8 @@ BAD = {
                  "--seconds": NUMBERS_BAD + ["0"], "--workers": NUMBERS_BAD + ["0"],
                  "--first-subject": NUMBERS_BAD + ["0"], "--resolution": ["", "0x0", "nanxnan", "-5x5", HUGE + "x9"],
                  "--rig": ["", "MISSING", "FOLDER", "FILE"], "--motions": ["", "MISSING", "FILE", "FOLDER"],
-                 "--sequences": ["", ",", "walking9"], "--out": ["FILE", "FILE/x", "/proc/x"]},
+                 "--sequences": ["", ",", "walking9"], "--out": ["FILE", "FILE/x", "/proc/x"],
+                 "--imu-noise": ["", "bogus", "FILE", "FOLDER"]},
     "import-xsens": {"--fps": NUMBERS_BAD + ["0"], "--max-gap": NUMBERS_BAD + ["0"],
                      "--input-fps": NUMBERS_BAD + ["0"], "--map": ["", "MISSING", "FOLDER"],
                      "--subject": ["", "X"], "--seq": ["", "Bad_Name"], "--out": ["FILE", "FILE/x", "/proc/x"],
@@ -92,6 +97,20 @@ BAD = {
               "--levels": ["", "nan", "inf", "-1", "a,b", "0", HUGE], "--epochs-scale": NUMBERS_BAD + ["0"],
               "--max-frames": [v for v in NUMBERS_BAD if v != HUGE] + ["0"], "--train-data": ["", "MISSING", "FILE"],
               "--device": ["", "bogus"], "--split": ["", "x"], "--out": ["FILE", "FILE/x", "/proc/x"]},
+    "view": {"DIR": ["", "MISSING", "FILE"], "--sequence": ["", "S9/walking2", "walking2", "S1/walking9", "/"],
+             "--capture": ["", "MISSING", "FILE", "FOLDER"], "--images": ["", "all"], "--align": ["", "middle"],
+             "--image-step": NUMBERS_BAD + ["0"], "--out": ["FOLDER", "FILE/x.rrd", "/proc/x.rrd", ""]},
+    "capture": {"--data": ["", "MISSING", "FILE"], "--model": ["", "MISSING", "FILE", "FOLDER"],
+                "--subjects": ["", "S9", ","], "--sequences": ["", "walking9", ","], "--rows": ["", ",", "nope"],
+                "--format": ["", ",", "fbx"], "--cameras": ["", "99", "cam0"], "--align": ["", "middle"],
+                "--device": ["", "bogus", "cuda:99"], "--video": [""], "--out": ["FILE", "FILE/x", "/proc/x"]},
+    "replay": {"--data": ["", "MISSING", "FILE"], "--out": ["FILE", "FILE/x", "/proc/x"], "--seed": NUMBERS_BAD,
+               "--resolution": ["", "0x0", "nanxnan"], "--imu-noise": ["", "bogus", "FILE", "FOLDER"],
+               "--matte-noise": ["", "loud"], "--subjects": ["", "S9", ","], "--sequences": ["", "walking9", ","]},
+    "fidelity": {"--data": ["", "MISSING", "FILE"], "--sim": ["", "MISSING", "FILE"],
+                 "--json": ["FOLDER", "FILE/x.json", "/proc/x.json", ""], "--fit": ["FOLDER", "FILE/x.json", ""],
+                 "--png": ["FOLDER", "FILE/x.png", "/proc/x.png", ""], "--subjects": ["", "S9", ","],
+                 "--sequences": ["", "walking9", ","]},
 }
 
 
@@ -101,7 +120,7 @@ def _argv(env, out, command, option, value):
     argv = [sub(a) for a in BASE[command]]
     value = sub(value)
     if not option.startswith("-"):                                   # the positional argument
-        pos = {"inspect": 1, "import-xsens": len(argv) - 1}[command]
+        pos = {"inspect": 1, "import-xsens": len(argv) - 1, "view": 1}[command]
         argv[pos] = value
     elif option in argv:
         argv[argv.index(option) + 1] = value

@@ -33,7 +33,8 @@ def clean_dataset(wave_bvh, tmp_path_factory):
     d = tmp_path_factory.mktemp("clean")
     bvh = wave_bvh(d / "motions" / "wave_gesture.bvh", 24, walk=0.3)
     cfg = GenerateConfig(motions=(str(bvh),), out=str(d / "out"), subjects=1, resolution=RES,
-                         imu_noise="none", matte_noise="none", seed=7)
+                         imu_noise="none", matte_noise="none", seed=7,
+                         ground_contact=False)   # the T-pose glides 0.75 m/s: planted, its feet would not
     generate(cfg, progress=False)
     return cfg
 
