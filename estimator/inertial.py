@@ -364,6 +364,18 @@ def heading_from_gt(imu_quat: np.ndarray, bone_quat: np.ndarray, grid: int = 360
     return float(cv.quat_to_rotvec(_qz(best))[2]), contrast
 
 
+def _knee_swing(imu_quat, imu_calib, pose_quat, sensors, side: str):
+    """One leg's horizontal shank swing in the thigh's frame per frame, as complex numbers
+    ``x + iy`` (NaN frames dropped), and the pose's backward direction of the thigh ``x + iy``."""
+    th, sh = sensors.index(f"{side}_UpLeg"), sensors.index(f"{side}_LowLeg")
+    Hth = cv.quat_mul(imu_quat[:, th], cv.quat_conj(imu_calib[th]))
+    Hsh = cv.quat_mul(imu_quat[:, sh], cv.quat_conj(imu_calib[sh]))
+    u = cv.quat_rotate(cv.quat_mul(cv.quat_conj(Hth), Hsh), np.array([0.0, 0.0, -1.0]))
+    u = u[np.isfinite(u).all(-1)]
+    a = -cv.quat_rotate(pose_quat[th], np.array([1.0, 0.0, 0.0]))
+    return u[:, 0] + 1j * u[:, 1], a[0] + 1j * a[1]
+
+
 def heading_from_knees(imu_quat: np.ndarray, imu_calib: np.ndarray, pose_quat: np.ndarray,
                        sensors: tuple[str, ...] = TC_SENSORS) -> tuple[float, float, float]:
     """Heading ψ (radians) from the knee hinge, using the sensors only.
@@ -389,16 +401,10 @@ def heading_from_knees(imu_quat: np.ndarray, imu_calib: np.ndarray, pose_quat: n
     total = 0.0
     n = 0
     for side in ("L", "R"):
-        th, sh = sensors.index(f"{side}_UpLeg"), sensors.index(f"{side}_LowLeg")
-        Hth = cv.quat_mul(imu_quat[:, th], cv.quat_conj(imu_calib[th]))
-        Hsh = cv.quat_mul(imu_quat[:, sh], cv.quat_conj(imu_calib[sh]))
-        u = cv.quat_rotate(cv.quat_mul(cv.quat_conj(Hth), Hsh), np.array([0.0, 0.0, -1.0]))
-        u = u[np.isfinite(u).all(-1)]
-        a = -cv.quat_rotate(pose_quat[th], np.array([1.0, 0.0, 0.0]))
-        uc = u[:, 0] + 1j * u[:, 1]
-        z += np.conj(a[0] + 1j * a[1]) * uc.sum()
+        uc, a = _knee_swing(imu_quat, imu_calib, pose_quat, sensors, side)
+        z += np.conj(a) * uc.sum()
         total += np.abs(uc).sum()
-        n += len(u)
+        n += len(uc)
     if n == 0 or total == 0:
         return 0.0, 0.0, 0.0
     return float(-np.angle(z)), total / n, float(abs(z) / total)
@@ -420,15 +426,9 @@ def knee_headings(imu_quat: np.ndarray, imu_calib: np.ndarray, pose_quat: np.nda
     out = {}
     lim = np.sin(np.radians(min_bend_deg))
     for side in ("L", "R"):
-        th, sh = sensors.index(f"{side}_UpLeg"), sensors.index(f"{side}_LowLeg")
-        Hth = cv.quat_mul(imu_quat[:, th], cv.quat_conj(imu_calib[th]))
-        Hsh = cv.quat_mul(imu_quat[:, sh], cv.quat_conj(imu_calib[sh]))
-        u = cv.quat_rotate(cv.quat_mul(cv.quat_conj(Hth), Hsh), np.array([0.0, 0.0, -1.0]))
-        u = u[np.isfinite(u).all(-1)]
-        uc = u[:, 0] + 1j * u[:, 1]
+        uc, a = _knee_swing(imu_quat, imu_calib, pose_quat, sensors, side)
         uc = uc[np.abs(uc) >= lim]
-        a = -cv.quat_rotate(pose_quat[th], np.array([1.0, 0.0, 0.0]))
-        z = np.conj(a[0] + 1j * a[1]) * uc.sum()
+        z = np.conj(a) * uc.sum()
         tot = float(np.abs(uc).sum())
         out[side] = dict(psi=float(-np.angle(z)) if tot else 0.0, frames=int(len(uc)),
                          swing=float(np.abs(uc).mean()) if len(uc) else 0.0,

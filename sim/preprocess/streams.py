@@ -451,6 +451,39 @@ def _check_shapes(quat: np.ndarray, acc: np.ndarray, gyro, mag) -> None:
             raise ValueError(f"{nm} must be ({T}, {S}, 3), got {np.shape(x)}")
 
 
+def _clean_sensor(chans: dict, out: dict, valid_out: np.ndarray, s: int, name: str, valid_s, thr: float,
+                  p: CleanParams, rep: StreamReport) -> None:
+    """:func:`clean_imu` for sensor ``s``: flags, impacts kept, repairs into ``out`` and ``valid_out``."""
+    q = np.asarray(chans["quat"][:, s], float)
+    # a vector channel with no finite value at all is absent (an export without gyro/mag), not lost
+    absent = [c for c in ("acc", "gyro", "mag") if chans[c] is not None and not np.isfinite(chans[c][:, s]).any()]
+    if absent:
+        rep.absent[name] = absent
+    bad, nq = _invalid_samples(chans, s, absent, valid_s, p)
+    bad_q = bad["quat"]
+    any_bad = np.any(list(bad.values()), axis=0)
+    qn = np.where(bad_q[:, None], np.nan, q / np.where(nq > 0, nq, 1.0)[:, None])
+    if bad_q.all():
+        rep.dead.append(name)
+        valid_out[:, s] = False
+        return
+    spikes = _spike_samples(chans, s, qn, bad, absent, thr, p)
+    impacts = _impacts(chans, s, qn, spikes, absent, p)
+    for c, m in impacts.items():
+        if m.any():
+            spikes[c] = spikes[c] & ~m
+            rep.impacts.setdefault(name, []).extend((int(t), c) for t in np.nonzero(m)[0])
+    if name in rep.impacts:
+        rep.impacts[name].sort()
+    n0 = _startup(qn, ~any_bad & ~np.any(list(spikes.values()), axis=0), thr, p)
+    start = np.zeros(len(q), bool)
+    start[:n0] = True
+    _report_sensor(rep, name, qn, start, bad, any_bad, spikes, thr, p)
+    fix_any = _repair(out, chans, s, qn, start, bad, spikes, absent)
+    valid_out[:, s] = ~(fix_any | any_bad)
+    rep.repaired += int(fix_any.sum())
+
+
 def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None, mag: np.ndarray | None = None,
               *, valid: np.ndarray | None = None, names: tuple[str, ...] | None = None,
               params: CleanParams | None = None, report: StreamReport | None = None) -> CleanedImu:
@@ -488,35 +521,7 @@ def clean_imu(quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None,
     valid_out = np.ones((T, S), bool)
 
     for s in range(S):
-        name = names[s]
-        q = np.asarray(quat[:, s], float)
-        # a vector channel with no finite value at all is absent (an export without gyro/mag), not lost
-        absent = [c for c in ("acc", "gyro", "mag") if chans[c] is not None and not np.isfinite(chans[c][:, s]).any()]
-        if absent:
-            rep.absent[name] = absent
-        bad, nq = _invalid_samples(chans, s, absent, None if valid is None else valid[:, s], p)
-        bad_q = bad["quat"]
-        any_bad = np.any(list(bad.values()), axis=0)
-        qn = np.where(bad_q[:, None], np.nan, q / np.where(nq > 0, nq, 1.0)[:, None])
-        if bad_q.all():
-            rep.dead.append(name)
-            valid_out[:, s] = False
-            continue
-        spikes = _spike_samples(chans, s, qn, bad, absent, thr, p)
-        impacts = _impacts(chans, s, qn, spikes, absent, p)
-        for c, m in impacts.items():
-            if m.any():
-                spikes[c] = spikes[c] & ~m
-                rep.impacts.setdefault(name, []).extend((int(t), c) for t in np.nonzero(m)[0])
-        if name in rep.impacts:
-            rep.impacts[name].sort()
-        n0 = _startup(qn, ~any_bad & ~np.any(list(spikes.values()), axis=0), thr, p)
-        start = np.zeros(T, bool)
-        start[:n0] = True
-        _report_sensor(rep, name, qn, start, bad, any_bad, spikes, thr, p)
-        fix_any = _repair(out, chans, s, qn, start, bad, spikes, absent)
-        valid_out[:, s] = ~(fix_any | any_bad)
-        rep.repaired += int(fix_any.sum())
+        _clean_sensor(chans, out, valid_out, s, names[s], None if valid is None else valid[:, s], thr, p, rep)
     return CleanedImu(out["quat"], out["acc"], out["gyro"], out["mag"], valid_out, rep)
 
 
