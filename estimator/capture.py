@@ -55,7 +55,7 @@ from totalcap.sim.core.skeleton import Skeleton, forward_kinematics, local_from_
 from totalcap.sim.core.topology import END_SITES, TC_JOINTS, TC_SENSORS, SENSOR_BONE, default_skeleton, tc_skeleton
 
 from totalcap.estimator.metrics import ROWS
-from totalcap.estimator.model import TotalCaptureModel, _hold_fill
+from totalcap.estimator.model import TotalCaptureModel, _hold_fill, run_with_fallback
 
 FORMATS = ("tc", "bvh", "npz", "csv")
 """Output formats: TotalCapture text files, BVH, npz, CSV."""
@@ -317,32 +317,6 @@ def _run(model: TotalCaptureModel, seq, live: bool, cameras, cache, device: str,
     return run_sequence(model, seq, cameras=cameras, cache=cache, progress=progress)
 
 
-def _run_with_fallback(model: TotalCaptureModel, seq, live: bool, cameras, cache, device: str, progress: bool,
-                       latency: list):
-    """:func:`_run`; when it raises a ValueError (a branch refusing the sequence, e.g. a rig whose
-    cameras do not see the floor together), the sequence without the visual branch, then without the
-    inertial one. Returns ``(output, visual branch error or None, inertial branch error or None)``;
-    re-raises when neither retry runs."""
-    from dataclasses import replace
-
-    try:
-        return _run(model, seq, live, cameras, cache, device, progress, latency), None, None
-    except ValueError as e:
-        why = f"failed: {e}"
-        tries = [(replace(model, cnn=None), seq, "vis")] if model.cnn is not None and seq.matte_paths else []
-        tries += [(model, replace(seq, imu=None), "imu")] if seq.imu is not None else []
-        for m, s, branch in tries:
-            try:
-                latency.clear()
-                out = _run(m, s, live, cameras, cache, device, progress, latency)
-            except ValueError:
-                continue
-            if branch == "vis":
-                return out, f"the visual branch {why}", None
-            return out, None, f"the inertial branch {why}"
-        raise
-
-
 def capture_sequence(model: TotalCaptureModel, seq, *, rows=ROWS, live: bool = False, cameras=None, cache=None,
                      device: str = "cpu", progress: bool = False) -> SequenceCapture:
     """Every row of ``rows`` for one dataset sequence (see the module docstring); ``live`` streams the
@@ -350,7 +324,11 @@ def capture_sequence(model: TotalCaptureModel, seq, *, rows=ROWS, live: bool = F
     (median, 99th percentile, ms) and frames per second into ``info['live']``."""
     t0 = time.perf_counter()
     lat: list = []
-    out, vis_error, imu_error = _run_with_fallback(model, seq, live, cameras, cache, device, progress, lat)
+    def run(m, sq):
+        lat.clear()
+        return _run(m, sq, live, cameras, cache, device, progress, lat)
+
+    out, vis_error, imu_error = run_with_fallback(run, model, seq)
     res = _inertial_reference(model, seq) if seq.imu is not None and imu_error is None else None
     cap = SequenceCapture(seq.subject, seq.seq, float(seq.fps or 60.0), int(seq.num_frames))
     cap.info = _sequence_info(seq, res, out)

@@ -15,7 +15,7 @@ from totalcap.sim.core.errors import UserError
 from totalcap.sim.core.topology import TC_JOINTS, TC_JOINTS16, TEST_SEQUENCES
 
 from totalcap.estimator.metrics import ROWS, format_table, joint_errors
-from totalcap.estimator.model import SequenceOutput, TotalCaptureModel, run_sequence, save_json
+from totalcap.estimator.model import SequenceOutput, TotalCaptureModel, run_sequence, run_with_fallback, save_json
 
 METRICS = {"mpjpe_mm": (TC_JOINTS, False), "mpjpe16_mm": (TC_JOINTS16, False), "mpjpe_rel_mm": (TC_JOINTS, True)}
 
@@ -150,7 +150,13 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
             seq = load_clean_sequence(r, ref.subject, ref.seq, align=align, gt_ori_convention=gt_ori_convention)
             names = [c.name for c in (seq.cameras or [])]
             cams = parse_cameras(cameras, names) if seq.cameras else None
-            out = run_sequence(model, seq, cameras=cams, cache=PVHCache(Path(r) / ".pvh_cache"), progress=progress)
+            cache = PVHCache(Path(r) / ".pvh_cache")
+            out, *refused = run_with_fallback(
+                lambda m, s: run_sequence(m, s, cameras=cams, cache=cache, progress=progress), model, seq)
+            for why in filter(None, refused):
+                out.info.setdefault("refused", []).append(why)
+                if log:
+                    log(f"{out.key}: {why}")
             if any(o.key == out.key for o in outputs):
                 out.key = f"{Path(r).name}:{out.key}"
             if cams:

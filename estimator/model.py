@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from totalcap.sim.core.errors import UserError, atomic_path
+from totalcap.sim.core.errors import ModalityUnavailable, UserError, atomic_path
 from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
 
 from totalcap.estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
@@ -181,6 +181,30 @@ def visual_joints(model: TotalCaptureModel, seq, cameras=None, cache=None, progr
     local = predict(model.cnn, torch.from_numpy(vols), views=c.cnn_views).double().numpy()
     out = local * c.grid_size + centers[:, None, :]
     return out
+
+
+def run_with_fallback(run, model: TotalCaptureModel, seq):
+    """``run(model, seq)``; when a branch refuses the sequence (:class:`ModalityUnavailable`, e.g. a
+    rig whose cameras do not see the floor together), ``run`` again without the visual branch, then
+    without the inertial one. Returns ``(output, visual branch error or None, inertial branch error
+    or None)``; re-raises when neither retry runs."""
+    from dataclasses import replace
+
+    try:
+        return run(model, seq), None, None
+    except ModalityUnavailable as e:
+        why = f"failed: {e}"
+        tries = [(replace(model, cnn=None), seq, "vis")] if model.cnn is not None and seq.matte_paths else []
+        tries += [(model, replace(seq, imu=None), "imu")] if seq.imu is not None else []
+        for m, s, branch in tries:
+            try:
+                out = run(m, s)
+            except ModalityUnavailable:
+                continue
+            if branch == "vis":
+                return out, f"the visual branch {why}", None
+            return out, None, f"the inertial branch {why}"
+        raise
 
 
 def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, progress=False) -> SequenceOutput:

@@ -67,7 +67,7 @@ import numpy as np
 import torch
 
 from totalcap.sim.core.camera import Camera
-from totalcap.sim.core.errors import atomic_path
+from totalcap.sim.core.errors import ModalityUnavailable, atomic_path
 
 
 # ---------------------------------------------------------------------------
@@ -150,8 +150,8 @@ def cameras_for_mattes(cams: Sequence[Camera], width: int, height: int) -> list[
     for c in cams:
         if (c.width, c.height) != (width, height):
             if abs(c.width / c.height - width / height) > 0.01 * width / height:
-                raise ValueError(f"{c.name}: calibration is {c.width}x{c.height}, mattes are "
-                                 f"{width}x{height}: aspect ratios differ")
+                raise ModalityUnavailable(f"{c.name}: calibration is {c.width}x{c.height}, mattes are "
+                                          f"{width}x{height}: aspect ratios differ")
             c = c.scaled(width, height)
         out.append(c)
     return out
@@ -528,7 +528,7 @@ def capture_region(cams: Sequence[Camera], voxel: float = 0.15, height: float = 
                            & (uv[:, 1] >= -0.5) & (uv[:, 1] < c.height - 0.5))
         ok &= n_seen >= need
     if not ok.any():
-        raise ValueError("capture_region: no floor point is seen by enough cameras")
+        raise ModalityUnavailable("capture_region: no floor point is seen by enough cameras")
     P = P[ok]
     return Grid.from_bounds([*P.min(0) - voxel, -voxel], [*P.max(0) + voxel, height], voxel)
 

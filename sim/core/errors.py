@@ -16,6 +16,11 @@ class UserError(Exception):
     """A problem with the user's input or arguments; the CLI prints the message only."""
 
 
+class ModalityUnavailable(ValueError):
+    """One modality cannot be estimated on this input, though the input is well formed (e.g. a
+    rig whose cameras do not see a common floor region): a caller may go on without it."""
+
+
 class FormatError(UserError, ValueError):
     """A malformed input file. The message names the file, the line (1-based) and the field."""
 

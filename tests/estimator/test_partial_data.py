@@ -139,3 +139,17 @@ def test_no_ground_truth_no_calibration_files(tiny_dataset, model_dir, tmp_path,
     info = doc["sequences"][KEY]["imu"]
     assert info["calibration"].startswith("estimated") and info["calib_pose"] == "tpose"
     assert len(info["calib_residual_deg"]) == 13
+
+
+def test_a_rig_the_visual_branch_refuses_gives_the_imu_rows(tiny_dataset, model_dir, tmp_path, capsys):
+    """Two cameras see no common floor region: the visual branch refuses the sequence; the table
+    has the IMU rows (scored as the branch scores itself, the root from the ground truth) and says why."""
+    data = _copy(tiny_dataset, tmp_path / "d", *(f"cam{k}_matte." for k in range(3, 9)))
+    seq = load_clean_sequence(data, "S1", "walking2", align="auto")
+    assert sorted(seq.matte_paths) == ["cam1", "cam2"]
+    doc, out = _evaluate(data, model_dir, tmp_path, capsys)
+    _check_rows(doc, out, {"imu", "imu_tsp"})
+    refused = doc["sequences"][KEY]["refused"]
+    assert len(refused) == 1 and refused[0].startswith("the visual branch failed: capture_region")
+    ref = estimate_sequence(seq, root="gt", calibration="files")
+    assert doc["mpjpe_mm"]["imu"]["mean"] == pytest.approx(ref.errors["mpjpe_abs_mm"], abs=1e-6)
