@@ -14,11 +14,11 @@ kinematic playback quality of the retargeted motion (:func:`totalcap.sim.studio.
   (``xpos``, and the end-site sites) and the project's forward kinematics of the
   same motion, over all joints and frames (a builder / playback consistency check).
 * ``ground_penetration_max_mm``: deepest point of any body segment below the floor.
-* ``foot_skate_mm``: mean horizontal slide of the heel/toe points per ground-contact
-  phase (:func:`totalcap.sim.studio.playback.foot_skate`).
-* ``stance_foot_skate_mm``: the same of the points standing, slower than 1 m/s
-  (:func:`totalcap.sim.studio.playback.stance_foot_skate`: a swing heel passing within 3 cm of
-  the floor is not a sliding stance foot).
+* ``foot_skate_mm``: mean horizontal slide of the heel/toe points per contact phase, a point
+  in contact where it stands on the floor (below 3 cm, slower than 1 m/s) or brushes it (below
+  5 mm) (:func:`totalcap.sim.studio.playback.contact_foot_skate`).
+* ``low_foot_slide_mm``: the same of the points below 3 cm at any horizontal speed
+  (:func:`totalcap.sim.studio.playback.foot_skate`: it also counts a swing heel passing low).
 
 The playback has ground contact (``--ground-contact on``, the default: the stance feet planted
 on the floor, :func:`totalcap.sim.studio.ground_contact.plant_motion`; what it did, and where
@@ -40,9 +40,10 @@ why, and the playback keys are absent.
 *its* quality under the top-level keys ``tracking_error_mm`` (mean joint position
 error against the re-grounded reference), ``fell``, ``foot_skate_mm`` (foot points within
 1 cm of the floor count as in contact: the floor is real there, while the kinematic value
-keeps the 3 cm heuristic for references whose feet hover or sink),
+allows 3 cm for references whose feet hover or sink),
 ``ground_penetration_max_mm``, ``residual_force_mean_n`` (the kinematic values of the
-last two move to ``kinematic_foot_skate_mm`` / ``kinematic_ground_penetration_max_mm``),
+last two move to ``kinematic_foot_skate_mm`` / ``kinematic_ground_penetration_max_mm``, and
+``low_foot_slide_mm`` to ``kinematic_low_foot_slide_mm``),
 with the whole summary under ``physics`` (``error`` when the motion is not trackable).
 """
 from __future__ import annotations
@@ -161,7 +162,7 @@ def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_
     Units: ``unit_m`` metres per file unit, ``fps`` the file's frame rate, distances in mm.
     """
     from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
-    from totalcap.sim.studio.playback import foot_skate, stance_foot_skate
+    from totalcap.sim.studio.playback import contact_foot_skate, foot_skate
     from totalcap.sim.studio.sources import load_motion
     from totalcap.sim.core.topology import TC_JOINTS
 
@@ -197,8 +198,8 @@ def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_
         "playback_fps": float(motion.fps),
         "playback_max_error_mm": err * 1000.0,
         "ground_penetration_max_mm": pen,
-        "foot_skate_mm": foot_skate(feet, motion.fps),
-        "stance_foot_skate_mm": stance_foot_skate(feet, motion.fps),
+        "foot_skate_mm": contact_foot_skate(feet, motion.fps),
+        "low_foot_slide_mm": foot_skate(feet, motion.fps),
         "source": facts["source"],
         "ground_contact": motion.meta.get("ground_contact"),
     }
@@ -207,7 +208,7 @@ def inspect_bvh(path, unit_m: float | None = None, up: str | None = None, joint_
 
         phys = physics_report(compile_humanoid(hum.shape, floor=True), motion)
         out["kinematic_foot_skate_mm"] = out.pop("foot_skate_mm")
-        out["kinematic_stance_foot_skate_mm"] = out.pop("stance_foot_skate_mm")
+        out["kinematic_low_foot_slide_mm"] = out.pop("low_foot_slide_mm")
         out["kinematic_ground_penetration_max_mm"] = out.pop("ground_penetration_max_mm")
         out.update({k: phys[k] for k in ("tracking_error_mm", "fell", "foot_skate_mm", "ground_penetration_max_mm",
                                          "residual_force_mean_n")})
@@ -283,7 +284,7 @@ def _text(r: dict) -> str:
     k = "" if "physics" not in r else "kinematic_"
     lines += [f"    ground penetration max: {r[k + 'ground_penetration_max_mm']:.1f} mm",
               f"    foot skate: {r[k + 'foot_skate_mm']:.1f} mm per contact phase "
-              f"({r[k + 'stance_foot_skate_mm']:.1f} mm of points standing, slower than 1 m/s)"]
+              f"(feet on the floor; {r[k + 'low_foot_slide_mm']:.1f} mm of points below 3 cm at any speed)"]
     if "physics" not in r:
         return "\n".join(lines)
     p = r["physics"]

@@ -3,10 +3,10 @@
 One home for the planting that both playbacks use. The physics playback plants its reference
 (:func:`plant_stance_feet`, vertically: the root's height and a stance leg shortened); the
 kinematic playback plants the retargeted motion itself (:func:`plant_motion`): the same vertical
-planting, each stance phase's foot held at one place on the floor, and every foot kept on or
-above it. A foot is in stance where its lowest point is below ``stance_height`` and it moves
-slower than ``stance_speed`` (the source's own foot height and speed, as played on the
-humanoid). Where the motion sits or kneels on the floor (the pelvis or a knee near it for a
+planting, each stance phase's foot held at one place on the floor, every foot kept on or
+above it, and a swing foot moving fast kept clear of it. A foot is in stance where its lowest
+point is below ``stance_height`` and it moves slower than ``stance_speed`` (the source's own foot
+height and speed, as played on the humanoid). Where the motion sits or kneels on the floor (the pelvis or a knee near it for a
 while), its feet are left as they are and the frames are reported.
 
 All work on MuJoCo ``qpos (T, nq)`` of a :class:`~totalcap.sim.studio.humanoid.Humanoid` (the free
@@ -32,6 +32,10 @@ STANCE_SPEED_MS = 0.3
 GLIDE_SPEED_MS = STANCE_GLIDE_SPEED_MS
 """A sole point moving horizontally faster than this (m/s) is not held (real heels touch down at
 well under 1 m/s: a faster one near the floor is a swing foot passing low)."""
+SWING_CLEARANCE_M = 0.01
+"""A sole point of a foot in swing (none of its points standing) that moves horizontally faster
+than :data:`GLIDE_SPEED_MS` is kept at least this high (m): twice
+:data:`totalcap.sim.studio.playback.BRUSH_HEIGHT_M`, under which it would brush the floor."""
 FLOOR_SIT_HEIGHT_M = 0.05
 """The pelvis's lowest point below this height (m) sits on the floor ..."""
 FLOOR_KNEEL_HEIGHT_M = 0.10
@@ -324,6 +328,20 @@ def _floor_lift(z: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+def _swing_lift(soles: np.ndarray, contact: np.ndarray, resting: np.ndarray, fps: float, k: int) -> np.ndarray:
+    """Upward shifts ``(T, 2)`` (m) of the left, right foot that keep its fast sole points
+    (``soles (T, 2, 2, 3)`` as planted, horizontally faster than :data:`GLIDE_SPEED_MS`) at least
+    :data:`SWING_CLEARANCE_M` above the floor where the foot swings: none of its points standing
+    (``contact (T, 2, 2)``) and outside the ``resting (T,)`` frames. Smooth over ±``k`` frames as
+    :func:`_floor_lift` on the swing side; 0 where the foot stands."""
+    vh = np.linalg.norm(np.gradient(soles[..., :2], 1.0 / fps, axis=0), axis=-1)       # (T, 2, 2)
+    swing = ~contact.any(axis=2) & ~resting[:, None]                                    # (T, 2)
+    low = np.where((vh > GLIDE_SPEED_MS) & swing[..., None], soles[..., 2] - SWING_CLEARANCE_M, np.inf)
+    lift = _floor_lift(low.min(axis=2), k)
+    lift[~swing] = 0.0
+    return lift
+
+
 def plant_qpos(humanoid: Humanoid, qpos: np.ndarray, fps: float, smooth_s: float = 0.05,
                max_shift: float = 0.08, ramp_s: float = 0.1, max_turn: float = np.deg2rad(20.0),
                iterations: int = 8) -> dict:
@@ -333,16 +351,18 @@ def plant_qpos(humanoid: Humanoid, qpos: np.ndarray, fps: float, smooth_s: float
     foot still below the floor is lifted onto it (smoothly, never less than its depth); each
     standing sole point is held at its mean position over its contact phase, the foot at its mean
     heading (at most ``max_turn`` rad of correction), both eased in and out over ``ramp_s`` s
-    (:func:`_hold_feet`); the leg reaches each foot's new place by IK, the foot keeping its
-    (turned) orientation. Frames where the pelvis or a knee rests on the floor
+    (:func:`_hold_feet`); a foot in swing is lifted where a fast sole point of it passes lower
+    than :data:`SWING_CLEARANCE_M` (:func:`_swing_lift`); the leg reaches each foot's new place by
+    IK, the foot keeping its (turned) orientation. Frames where the pelvis or a knee rests on the floor
     (:func:`floor_contact_frames`) have no stance, no lift and no hold (the root's vertical shift
     is interpolated across them). The report: ``stance_frames`` per foot, the largest root shift,
-    stance-foot shift, hold, turn and lift (mm, deg), and the ``floor_contact`` stretches (s).
+    stance-foot shift, hold, turn, lift and swing lift (mm, deg), and the ``floor_contact``
+    stretches (s).
     """
     T = len(qpos)
     rep = {"stance_frames": [0, 0], "root_shift_max_mm": 0.0, "foot_shift_max_mm": 0.0,
-           "pin_max_mm": 0.0, "turn_max_deg": 0.0, "lift_max_mm": 0.0, "sitting_frames": 0, "kneeling_frames": 0,
-           "floor_contact": []}
+           "pin_max_mm": 0.0, "turn_max_deg": 0.0, "lift_max_mm": 0.0, "swing_lift_max_mm": 0.0,
+           "sitting_frames": 0, "kneeling_frames": 0, "floor_contact": []}
     if T < 3:
         return rep
     floor = floor_contact_frames(humanoid, qpos, fps)
@@ -365,12 +385,14 @@ def plant_qpos(humanoid: Humanoid, qpos: np.ndarray, fps: float, smooth_s: float
     soles[..., 2] += (root[:, None] + offset[..., 2])[..., None]
     contact = _sole_contacts(soles, fps, resting)
     offset[..., :2], turn = _hold_feet(soles, origins, contact, int(round(ramp_s * fps)), max_turn)
+    swing = _swing_lift(soles, contact, resting, fps, int(np.ceil(smooth_s * fps)))
+    offset[..., 2] += swing
     qpos[:, 2] += root
     _move_feet(humanoid, qpos, offset, iterations, turn)
     rep.update(root_shift_max_mm=float(np.abs(root).max() * 1e3), foot_shift_max_mm=float(np.abs(feet).max() * 1e3),
                pin_max_mm=float(np.linalg.norm(offset[..., :2], axis=-1).max() * 1e3),
                turn_max_deg=float(np.rad2deg(np.abs(turn).max())),
-               lift_max_mm=float(lift.max() * 1e3))
+               lift_max_mm=float(lift.max() * 1e3), swing_lift_max_mm=float(swing.max() * 1e3))
     return rep
 
 

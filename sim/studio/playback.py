@@ -179,19 +179,38 @@ def foot_points(humanoid: Humanoid, data: mujoco.MjData) -> np.ndarray:
 
 STANCE_GLIDE_SPEED_MS = 1.0
 """A foot point moving horizontally faster than this (m/s) is passing, not standing: real heels
-touch down at well under 1 m/s (:func:`stance_foot_skate`)."""
+touch down at well under 1 m/s (:func:`foot_contact`)."""
+CONTACT_HEIGHT_M = 0.03
+"""A foot point below this height (m), slow (:data:`STANCE_GLIDE_SPEED_MS`, vertically
+0.15 m/s), stands on the floor (:func:`foot_contact`) ..."""
+BRUSH_HEIGHT_M = 0.005
+"""... and one below this height (m) touches it at any speed: a swing foot brushing the floor
+(a standing sole site reads 0-3 mm; a physics floor would stop it)."""
 
 
-def stance_foot_skate(points: np.ndarray, fps: float) -> float:
-    """:func:`foot_skate` of the points standing: also slower horizontally than
-    :data:`STANCE_GLIDE_SPEED_MS` (``touching``), so that a swing heel passing within 3 cm of the
-    floor at 2-4 m/s (the Bandai walk's, each step) is not counted as a sliding stance foot.
-    ``points (T, P, 3)`` m, Z up; mm."""
+def foot_contact(points: np.ndarray, fps: float) -> np.ndarray:
+    """``(T, P)`` bool: which foot points ``points (T, P, 3)`` (m, Z up) touch the floor: standing
+    (below :data:`CONTACT_HEIGHT_M`, slower than 0.15 m/s vertically and
+    :data:`STANCE_GLIDE_SPEED_MS` horizontally) or brushing it (below :data:`BRUSH_HEIGHT_M`)."""
     p = np.asarray(points, float)
-    if p.ndim != 3 or p.shape[0] < 2:
-        return foot_skate(p, fps)
+    if p.shape[0] < 2:
+        return p[..., 2] < BRUSH_HEIGHT_M
+    vz = np.gradient(p[..., 2], 1.0 / fps, axis=0)
     vh = np.linalg.norm(np.gradient(p[..., :2], 1.0 / fps, axis=0), axis=-1)
-    return foot_skate(p, fps, touching=vh < STANCE_GLIDE_SPEED_MS)
+    standing = (p[..., 2] < CONTACT_HEIGHT_M) & (np.abs(vz) < 0.15) & (vh < STANCE_GLIDE_SPEED_MS)
+    return standing | (p[..., 2] < BRUSH_HEIGHT_M)
+
+
+def contact_foot_skate(points: np.ndarray, fps: float) -> float:
+    """Foot skate (mm per contact phase) of the points touching the floor (:func:`foot_contact`):
+    the horizontal path of a heel or toe point over each run of frames in which it stands on the
+    floor or brushes it, averaged over the runs (:func:`foot_skate`). A swing heel passing 1 cm
+    above the floor at 3 m/s does not count; one passing within 5 mm does, with the stance it
+    lands in. ``points (T, P, 3)`` m, Z up."""
+    p = np.asarray(points, float)
+    if p.ndim != 3 or p.shape[-1] != 3:
+        raise ValueError(f"points must be (T, P, 3), got {p.shape}")
+    return foot_skate(p, fps, height_tol=CONTACT_HEIGHT_M, vz_tol=np.inf, touching=foot_contact(p, fps))
 
 
 def foot_skate(points: np.ndarray, fps: float, height_tol: float = 0.03, vz_tol: float = 0.15,

@@ -11,8 +11,8 @@ from totalcap.sim.studio.ground_contact import _foot_tracks, plant_motion
 from totalcap.sim.studio.humanoid import compile_humanoid
 from totalcap.sim.studio.motions import GENERATORS
 from totalcap.sim.studio.physics import reference_floor_shift
-from totalcap.sim.studio.playback import (foot_points, foot_skate, ground_penetration, iter_playback,
-                                          motion_to_qpos, stance_foot_skate)
+from totalcap.sim.studio.playback import (contact_foot_skate, foot_contact, foot_points, foot_skate,
+                                          ground_penetration, iter_playback, motion_to_qpos)
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +91,25 @@ def test_a_sliding_stance_foot_is_pinned(hum):
     assert pen.max() < 1.0
 
 
+def test_foot_contact_counts_standing_and_brushing_points_only():
+    """Three heel tracks at 60 Hz: one standing and sliding 0.5 m/s at 2 cm, one passing 1 cm above
+    the floor at 3 m/s (a swing heel before heel strike), one passing 3 mm above it at 3 m/s."""
+    t = np.arange(30) / 60.0
+    p = np.zeros((30, 3, 3))
+    p[:, 0, 0], p[:, 0, 2] = 0.5 * t, 0.02
+    p[:, 1, 0], p[:, 1, 2] = 3.0 * t, 0.01
+    p[:, 2, 0], p[:, 2, 2] = 3.0 * t, 0.003
+    c = foot_contact(p, 60.0)
+    assert c[:, 0].all() and not c[:, 1].any() and c[:, 2].all()
+    # mean of the two touching runs: 0.5 m/s and 3 m/s over 29 steps
+    assert contact_foot_skate(p, 60.0) == pytest.approx((0.5 + 3.0) / 2 * 29 / 60 * 1000)
+    assert foot_skate(p, 60.0) == pytest.approx((0.5 + 3.0 + 3.0) / 3 * 29 / 60 * 1000)   # below 3 cm
+
+
 def test_a_walk_stays_within_the_bounds(hum):
     """A procedural walk sunk 12 mm and drifting 4 cm/s (each stance foot sliding): planted,
-    penetration <= 10 mm and stance skate <= 20 mm (the issue's bounds)."""
+    penetration <= 10 mm and foot skate <= 20 mm (the issue's bounds), and no fast (swing) sole
+    point brushes the floor."""
     w = GENERATORS["walking"](hum.skeleton, np.random.default_rng(1), seconds=5.0, stops=False)
     t = np.arange(w.num_frames) / w.fps
     w = replace(w, root_pos=w.root_pos + np.c_[0.04 * t, np.zeros_like(t), np.full_like(t, -0.012)])
@@ -101,8 +117,12 @@ def test_a_walk_stays_within_the_bounds(hum):
     out = plant_motion(hum, w)
     pen, feet = _play(hum, out)
     assert pen0.max() > 10.0
-    # the issue asks <= 10 mm and <= 20 mm; measured 0.0 mm and 3.3 mm (from 15.5 mm and 54.8 mm)
-    assert pen.max() < 1.0 and stance_foot_skate(feet, 60.0) < 7.0
+    # the issue asks <= 10 mm and <= 20 mm; measured 0.0 mm and 6.4 mm (from 15.5 mm and 86.5 mm)
+    assert pen.max() < 1.0 and contact_foot_skate(feet, 60.0) < 13.0
+    fast = [np.linalg.norm(np.gradient(f[..., :2], 1 / 60.0, axis=0), axis=-1) > 1.0 for f in (feet0, feet)]
+    # the lowest sole point moving faster than 1 m/s: measured 1.2 mm -> 4.7 mm (the swing clearance
+    # is 10 mm; the hold's ease-in moves some points after it is set)
+    assert feet0[..., 2][fast[0]].min() < 0.002 and feet[..., 2][fast[1]].min() > 0.0025
     assert out.meta["ground_contact"]["floor_contact"] == []
 
 

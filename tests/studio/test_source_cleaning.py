@@ -105,26 +105,59 @@ def test_an_implausibly_fast_frame_rate_is_reported(walk):
     assert not rep.clean and out.num_frames == walk.num_frames
 
 
-def test_an_mvn_like_file_is_trimmed_end_to_end(walk, tmp_path):
-    """A BVH whose frame 0 is a reference pose at the origin, the motion 0.14 m and 90 deg away:
-    ``inspect`` reports it, and the prepared root's acceleration has no spike from it (measured
-    4.4 m/s² at most, against 987 uncleaned; the issue's MVN file read 1,370 m/s² at its pelvis IMU)."""
-    from totalcap.cli.commands.inspect import inspect_bvh
-    from totalcap.sim.formats.bvh import read_bvh, write_bvh
-
+def _mvn_like(walk):
+    """``walk`` as an Xsens MVN export: frame 0 the reference pose at the origin (identity
+    rotations), the motion (turned 90 deg about the vertical, root and heading together) starting
+    0.14 m away from it."""
     turn = cv.axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), np.pi / 2)
     lq = walk.local_quat.copy()
     lq[:, 0] = cv.quat_mul(turn, lq[:, 0])
+    p0 = walk.root_pos[0] * [1.0, 1.0, 0.0]
+    root = cv.quat_rotate(turn, walk.root_pos - p0) + [0.14, 0.0, 0.0]
     ref_q = np.tile([1.0, 0.0, 0.0, 0.0], (1, walk.skeleton.num_joints, 1))
-    src = replace(walk, root_pos=np.vstack([[0.0, 0.0, walk.root_pos[0, 2]], walk.root_pos + [0.14, 0.0, 0.0]]),
-                  local_quat=np.concatenate([ref_q, lq]))
+    return replace(walk, root_pos=np.vstack([[0.0, 0.0, walk.root_pos[0, 2]], root]),
+                   local_quat=np.concatenate([ref_q, lq]))
+
+
+def test_an_mvn_like_file_is_trimmed_end_to_end(walk, tmp_path):
+    """A BVH whose frame 0 is a reference pose at the origin, the motion 0.14 m and 90 deg away:
+    ``inspect`` reports it, and the prepared root's acceleration has no spike from it (measured
+    4.4 m/s² at most, against 504 uncleaned: the 0.14 m step; the issue's MVN file read 1,370 m/s²
+    at its pelvis IMU)."""
+    from totalcap.cli.commands.inspect import inspect_bvh
+    from totalcap.sim.formats.bvh import read_bvh, write_bvh
+
     path = tmp_path / "mvn_like.bvh"
-    write_bvh(path, src)
+    write_bvh(path, _mvn_like(walk))
     r = inspect_bvh(path)
     assert r["source"]["leading_trimmed"] == 1 and r["source"]["kept"] == [1, walk.num_frames]
     assert "1 leading reference frame(s) trimmed" in r["source"]["lines"][0]
     motion = read_bvh(path)
-    for clean, lo, hi in ((True, 0.0, 10.0), (False, 500.0, np.inf)):
+    for clean, lo, hi in ((True, 0.0, 10.0), (False, 250.0, np.inf)):
         m, _ = prepare_motion(motion, default_skeleton(), clean=clean)
         acc = np.linalg.norm(np.diff(m.root_pos, 2, axis=0), axis=-1) * m.fps ** 2
         assert lo < acc.max() < hi, (clean, acc.max())
+
+
+def test_an_mvn_like_file_plays_physically(walk, tmp_path):
+    """The MVN-like BVH as a user plays it (cleaned, planted): the pelvis IMU's peak specific force
+    stays that of a walk (measured 13.3 m/s², gravity included; 3,247 at the reference frame
+    uncleaned), and ``inspect --physics`` tracks it without falling (measured 0.24 mm mean error,
+    1.0 mm at worst; the issue's MVN file fell at 264 mm)."""
+    from totalcap.cli.commands.inspect import inspect_bvh
+    from totalcap.sim.formats.bvh import write_bvh
+    from totalcap.sim.studio.humanoid import compile_humanoid
+    from totalcap.sim.studio.imu import read_clean, sensor_order
+    from totalcap.sim.studio.playback import iter_playback
+    from totalcap.sim.studio.sources import load_motion
+
+    path = tmp_path / "mvn_like.bvh"
+    write_bvh(path, _mvn_like(walk))
+    hum = compile_humanoid(floor=True)
+    m, _ = load_motion(path, hum.skeleton, ground_contact=hum)
+    k = sensor_order(hum).index("Pelvis")
+    peak = max(float(np.linalg.norm(read_clean(hum, d).acc[k])) for _, d in iter_playback(hum, m))
+    assert 9.0 < peak < 27.0                        # m/s²: 2 x the measured 13.3
+    r = inspect_bvh(path, physics=True)
+    assert r["fell"] is False and "error" not in r["physics"]
+    assert r["tracking_error_mm"] < 1.0             # mm (measured 0.24)
