@@ -44,7 +44,9 @@ found, in this order:
 Then each thigh and shank sensor's own heading (a few degrees of magnetic
 disturbance) is refined so that the knees move as hinges
 (:func:`refine_hinge_headings`), the other sensors following the legs' mean
-correction. The pose's bones come from the ground-truth orientations of the
+correction; then, with accelerations, every sensor's heading is refined on the kinematic chain
+(:func:`refine_chain_headings`: adjacent segments' accelerations at their shared joint agree in
+the world). The pose's bones come from the ground-truth orientations of the
 calibration frames, else from their ground-truth positions (:func:`pose_from_positions`:
 facing from hips and shoulders, limbs as they are), else the nominal pose. This relies
 on the internal rest-identity frames facing +X (the reader's conversion of the real
@@ -547,6 +549,126 @@ def refine_hinge_headings(imu_motion: np.ndarray, m_calib: np.ndarray, pose_quat
     return psi, report
 
 
+ACCEL_JOINTS: tuple[tuple[str, str], ...] = (
+    ("Pelvis", "L_UpLeg"), ("Pelvis", "R_UpLeg"), ("L_UpLeg", "L_LowLeg"), ("R_UpLeg", "R_LowLeg"),
+    ("L_LowLeg", "L_Foot"), ("R_LowLeg", "R_Foot"), ("Pelvis", "Sternum"), ("Sternum", "Head"),
+    ("Sternum", "L_UpArm"), ("Sternum", "R_UpArm"), ("L_UpArm", "L_LowArm"), ("R_UpArm", "R_LowArm"))
+"""(parent sensor, child sensor) pairs on adjacent segments (or, pelvis–sternum, sternum–head and
+sternum–upper arm, segments joined by a short chain taken as one joint) whose relative heading
+:func:`refine_chain_headings` measures from the accelerations at their shared joint."""
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices of ``w (..., 3)``."""
+    z = np.zeros(w.shape[:-1])
+    return np.stack([np.stack([z, -w[..., 2], w[..., 1]], -1), np.stack([w[..., 2], z, -w[..., 0]], -1),
+                     np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+
+
+def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average of ``n`` samples along axis 0 of the finite samples (the ends average
+    what they have; NaN where a window has none)."""
+    ok = np.isfinite(x)
+    pad = np.zeros((1,) + x.shape[1:])
+    c = np.cumsum(np.concatenate([pad, np.where(ok, x, 0.0)]), axis=0)
+    k = np.cumsum(np.concatenate([pad, ok.astype(float)]), axis=0)
+    T = len(x)
+    lo = np.clip(np.arange(T) - n // 2, 0, T)
+    hi = np.clip(np.arange(T) + n - n // 2, 0, T)
+    cnt = k[hi] - k[lo]
+    return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
+
+
+def _joint_terms(imu_quat: np.ndarray, acc: np.ndarray, fps: float, smooth: int):
+    """World-frame terms of the specific force at a point fixed to each sensor: ``A − B r`` at the
+    point the sensor sits at ``r`` from (``r`` in the sensor's frame), with ``A = M f`` (the
+    sensor's specific force) and ``B = M ([ω̇]× + [ω]×²)``, the angular rate ``ω`` from the
+    orientations' differences (no gyroscope needed); both smoothed over ``smooth`` samples.
+    ``(T, S, 3)`` and ``(T, S, 3, 3)``."""
+    q = cv.quat_fix_sign(np.asarray(imu_quat, float), axis=0)
+    d = cv.quat_to_rotvec(cv.quat_mul(cv.quat_conj(q[:-1]), q[1:])) * fps          # body rate at t + ½
+    w = np.concatenate([d[:1], 0.5 * (d[1:] + d[:-1]), d[-1:]])
+    K = _skew(np.gradient(w, 1.0 / fps, axis=0)) + _skew(w) @ _skew(w)
+    M = cv.quat_to_mat(q)
+    return (_moving_average(np.einsum("tsij,tsj->tsi", M, np.asarray(acc, float)), smooth),
+            _moving_average(M @ K, smooth))
+
+
+def joint_heading(A1, B1, A2, B2, iters: int = 8, huber: float = 2.0) -> tuple[float, dict]:
+    """The heading δ (radians) that turns sensor 1's global frame onto sensor 2's, from one joint
+    they share: ``R_z(δ)(A1 − B1 r1) = A2 − B2 r2`` every frame (:func:`_joint_terms`), the sensors'
+    positions relative to the joint, ``r1`` and ``r2`` in each sensor's frame, unknown. Alternates the lever arms (linear least
+    squares) and δ (closed form in the horizontal plane), with Huber weights on the frames'
+    residuals. Returns δ (NaN with fewer than 10 finite frames) and ``{'coherence', 'residual_ms2',
+    'r1_m', 'r2_m'}``."""
+    ok = (np.isfinite(A1).all(-1) & np.isfinite(A2).all(-1) & np.isfinite(B1).all((-1, -2))
+          & np.isfinite(B2).all((-1, -2)))
+    A1, B1, A2, B2 = A1[ok], B1[ok], A2[ok], B2[ok]
+    T = len(A1)
+    if T < 10:
+        return float("nan"), dict(coherence=0.0, residual_ms2=float("nan"), r1_m=[0.0] * 3, r2_m=[0.0] * 3)
+    delta, w = 0.0, np.ones(T)
+    for _ in range(iters):
+        R = cv.quat_to_mat(_qz(delta))
+        X = np.concatenate([np.einsum("ij,tjk->tik", R, B1), -B2], -1)          # (T, 3, 6)
+        sw = np.sqrt(w)[:, None]
+        Xw, yw = (X * sw[..., None]).reshape(-1, 6), ((A1 @ R.T - A2) * sw).reshape(-1)
+        r = np.linalg.solve(Xw.T @ Xw + 1e-3 * T * np.eye(6), Xw.T @ yw)
+        u, v = A1 - B1 @ r[:3], A2 - B2 @ r[3:]
+        uc, vc = u[:, 0] + 1j * u[:, 1], v[:, 0] + 1j * v[:, 1]
+        z = (w * np.conj(uc) * vc).sum()
+        delta = float(np.angle(z))
+        res = np.linalg.norm(u @ cv.quat_to_mat(_qz(delta)).T - v, axis=-1)
+        w = np.minimum(1.0, huber * (1.4826 * np.median(res) + 1e-9) / np.maximum(res, 1e-12))
+    coh = float(abs(z) / max((w * np.abs(uc) * np.abs(vc)).sum(), 1e-12))
+    return delta, dict(coherence=round(coh, 4), residual_ms2=round(float(np.median(res)), 4),
+                       r1_m=np.round(r[:3], 4).tolist(), r2_m=np.round(r[3:], 4).tolist())
+
+
+def refine_chain_headings(imu_motion: np.ndarray, acc: np.ndarray, psi: np.ndarray, fps: float = 60.0,
+                          sensors: tuple[str, ...] = TC_SENSORS, hinged: tuple[str, ...] = (),
+                          prior_deg: float = 3.5, hinged_deg: float = 2.0, floor_deg: float = 2.0,
+                          smooth: int = 9) -> tuple[np.ndarray, dict]:
+    """Per-sensor headings ``psi (S,)`` refined on the kinematic chain's consistency over the motion.
+
+    Two sensors on segments joined by a joint share the joint's position, so their accelerations
+    at the joint centre, in the world, agree: each pair of :data:`ACCEL_JOINTS` gives its relative
+    heading (:func:`joint_heading`, lever arms fitted, seen whenever the joint accelerates
+    horizontally), with a standard deviation from the disagreement of the sequence's two halves
+    (at least ``floor_deg``). The headings are then the weighted least squares of these relative
+    headings, the incoming ``psi`` as a prior (``prior_deg`` about their circular mean; the
+    ``hinged`` sensors, already refined on a hinge, ``hinged_deg``). Returns the refined ``psi`` and
+    per pair ``{'relative_deg', 'sd_deg', 'coherence', ...}``. ``acc (T, S, 3)``: sensor-frame
+    acceleration (m/s², gravity included; NaN frames dropped)."""
+    psi = np.asarray(psi, float)
+    base = float(np.angle(np.exp(1j * psi).mean()))
+    qb = _qz(np.full(len(sensors), base))[None]
+    T = len(imu_motion)
+    parts = [_joint_terms(cv.quat_mul(qb, imu_motion[sl]), acc[sl], fps, smooth)
+             for sl in (slice(0, T), slice(0, T // 2), slice(T // 2, T))]
+    rows, y, w = list(np.eye(len(sensors))), list(_wrap(psi - base)), []
+    w += [1.0 / np.radians(hinged_deg if s in hinged else prior_deg) ** 2 for s in sensors]
+    report = {}
+    for par, chi in ACCEL_JOINTS:
+        if par not in sensors or chi not in sensors:
+            continue
+        ip, ic = sensors.index(par), sensors.index(chi)
+        (d, rep), (d1, _), (d2, _) = [joint_heading(A[:, ic], B[:, ic], A[:, ip], B[:, ip]) for A, B in parts]
+        if not np.isfinite([d, d1, d2]).all():                # a sensor without enough data: no constraint
+            continue
+        sd = float(np.hypot(_wrap(d1 - d2) / 2, np.radians(floor_deg)))
+        e = np.zeros(len(sensors))
+        e[ic], e[ip] = 1.0, -1.0
+        rows.append(e)
+        y.append(d)
+        w.append(1.0 / sd ** 2)
+        report[f"{par}-{chi}"] = dict(relative_deg=round(float(np.degrees(d)), 2),
+                                      sd_deg=round(float(np.degrees(sd)), 2), **rep)
+    A, y, w = np.array(rows), np.array(y), np.array(w)
+    x = np.linalg.solve(A.T @ (A * w[:, None]), A.T @ (w * y))
+    return base + x, report
+
+
 _POSE_SEGMENTS: dict[str, tuple[str, str]] = {
     "Head": ("Neck", "Head"), "Spine3": ("Spine3", "Neck"),
     **{f"{side}{b}": (f"{side}{j0}", f"{side}{j1}") for side in ("Left", "Right") for b, j0, j1 in (
@@ -599,15 +721,18 @@ def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _calibrate(imu_calib: np.ndarray, bone_calib: np.ndarray | None = None, pose="tpose", heading=None,
                imu_motion: np.ndarray | None = None, sensors: tuple[str, ...] = TC_SENSORS, facing: float = 0.0,
-               min_contrast: float = 0.005, fps: float = 60.0, refine: bool = True) -> dict:
+               min_contrast: float = 0.005, fps: float = 60.0, refine: bool = True,
+               acc_motion: np.ndarray | None = None) -> dict:
     """:func:`calibrate_from_pose` returning a dict with the heading method and diagnostics.
 
     ``refine`` (with ``imu_motion`` and an observed heading): the thigh and shank sensors' headings
     refined on the knees (:func:`refine_hinge_headings`), the other sensors turned by their mean
-    correction. ``info['heading_observable']`` is False when nothing fixed ψ (``'assumed'``);
-    the residual (how still the hold was, or the fit to static ground truth) cannot see a heading
-    error (``info['residual_sees_heading']``: False), the hinges' off-axis swing can
-    (``info['hinge_refinement']``)."""
+    correction; with ``acc_motion`` (``(T, S, 3)`` sensor-frame accelerations over ``imu_motion``'s
+    frames) every sensor's heading is then refined on the kinematic chain
+    (:func:`refine_chain_headings`, ``info['chain_refinement']``). ``info['heading_observable']`` is
+    False when nothing fixed ψ (``'assumed'``); the residual (how still the hold was, or the fit to
+    static ground truth) cannot see a heading error (``info['residual_sees_heading']``: False), the
+    hinges' off-axis swing can (``info['hinge_refinement']``)."""
     imu_calib = np.asarray(imu_calib, float)
     S = len(sensors)
     if imu_calib.ndim != 3 or imu_calib.shape[1:] != (S, 4):
@@ -624,6 +749,9 @@ def _calibrate(imu_calib: np.ndarray, bone_calib: np.ndarray | None = None, pose
         legs = [sensors.index(x) for h in HINGES for x in h[:2]]
         others = [i for i in range(S) if i not in legs]
         psis[others] += float(np.mean(psis[legs] - psi))
+        if acc_motion is not None:
+            psis, info["chain_refinement"] = refine_chain_headings(
+                imu_motion, np.asarray(acc_motion, float), psis, fps, sensors, hinged=tuple(sensors[i] for i in legs))
         info["sensor_heading_deg"] = {s_: round(float(np.degrees(_wrap(p_ - psi))), 2) for s_, p_ in zip(sensors, psis)}
     qz = _qz(psis)                                                      # (S, 4)
     if bone_calib is not None:
@@ -878,7 +1006,8 @@ def _sequence_calibration(seq, filled: np.ndarray, calib: slice, calibration: st
         if gt_calib is None and gt_pos is not None and np.isfinite(np.asarray(gt_pos, float)[calib]).any():
             pose, facing = pose_from_positions(np.asarray(gt_pos, float)[calib])    # (a): facing and limbs
             info["calib_pose_from"] = "ground-truth positions of the calibration frames"
-        r = _calibrate(filled[calib], gt_calib, pose, heading, imu_motion=filled, facing=facing, fps=fps)
+        r = _calibrate(filled[calib], gt_calib, pose, heading, imu_motion=filled, facing=facing, fps=fps,
+                       acc_motion=acc)
         info["calibration"] = f"estimated from the first {calib.stop} frames"
         info.update({f"calib_{k}": v for k, v in r["info"].items()})
         return r["q_ref"], r["q_ib"], r["residual_deg"]
@@ -940,8 +1069,9 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
     if getattr(seq, "streams", None) is not None:
         info["streams"] = seq.streams.to_dict()
     filled, lost = fill_gaps(quat, valid, acc, drop_repeats=drop_repeats)
+    acc_kept = None if acc is None else np.where(lost[..., None], np.nan, np.asarray(acc, float))
     q_ref, q_ib, residual = _sequence_calibration(seq, filled, calib, calibration, pose, heading, facing, info,
-                                                  acc, fps)
+                                                  acc_kept, fps)
     if skeleton is not None:
         skel, info["bone_lengths"] = skeleton, "given"
     else:

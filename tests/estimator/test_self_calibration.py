@@ -100,6 +100,7 @@ def _compare(root):
         r_auto = _mpjpe(s, "auto")
         assert r_auto.info["calibration"].startswith("estimated")
         assert r_auto.info["calib_heading_observable"] and not r_auto.info["calib_residual_sees_heading"]
+        assert len(r_auto.info["calib_chain_refinement"]) == len(ine.ACCEL_JOINTS)
         psi = 2 * np.arctan2(true[0][:, 3], true[0][:, 0])
         est = 2 * np.arctan2(r_auto.q_ref[:, 3], r_auto.q_ref[:, 0])
         rows[f"{ref.subject}/{ref.seq}"] = (r_true.errors["mpjpe_rel_mm"], r_auto.errors["mpjpe_rel_mm"],
@@ -111,7 +112,7 @@ def test_self_calibration_reproduces_the_true_calibration(tmp_path, monkeypatch)
     root = _generate(tmp_path / "d", monkeypatch, ["walking2"], seconds=8)
     rows = _compare(root)
     true, auto, worst = rows["S1/walking2"]
-    # measured: true 10.66 mm, auto 10.53 mm (−1.3 %), worst sensor heading error 5.1°
+    # measured: true 10.66 mm, auto 9.64 mm (−9.6 %), worst sensor heading error 3.3°
     assert auto <= 1.10 * true, rows
     assert worst < 12.0, rows
     # the old reading (orientation file taken as rest-identity) is flagged by the reader
@@ -153,16 +154,46 @@ def test_pose_from_positions_sees_the_droop_and_the_facing():
     assert np.degrees(cv.quat_angle(got, want)).max() < 1e-6
 
 
+def test_joint_heading_from_two_segments():
+    """(a): two segments joined by a joint moving freely; sensor 1's global frame turned by 4°. The
+    relative heading and the sensors' positions relative to the joint come back from the
+    accelerations alone (oracle: the construction; measured error 0.03°, 0.5 mm)."""
+    fps, T = 120.0, 1200
+    t = np.arange(T) / fps
+    rng = np.random.default_rng(3)
+
+    def rotations():
+        f, ph, a = rng.uniform(0.3, 1.5, (3, 3)), rng.uniform(0, 6.3, (3, 3)), rng.uniform(0.2, 0.8, (3, 3))
+        return cv.rotvec_to_quat((a[None] * np.sin(2 * np.pi * f[None] * t[:, None, None] + ph[None])).sum(1))
+
+    q1, q2 = rotations(), rotations()
+    joint = np.stack([0.4 * np.sin(4.4 * t), 0.3 * np.cos(3.1 * t + 1), 1 + 0.1 * np.sin(6.9 * t)], -1)
+    r1, r2 = np.array([-0.02, -0.05, 0.2]), np.array([0.03, -0.04, -0.15])       # sensor − joint
+
+    def specific_force(q, r):
+        p = joint + cv.quat_rotate(q, np.broadcast_to(r, joint.shape))
+        a = np.gradient(np.gradient(p, 1 / fps, axis=0), 1 / fps, axis=0)
+        return cv.quat_rotate(cv.quat_conj(q), a + [0.0, 0.0, 9.81])
+
+    delta = np.radians(4.0)
+    M = np.stack([cv.quat_mul(ine._qz(-delta), q1), q2], 1)
+    A, B = ine._joint_terms(M, np.stack([specific_force(q1, r1), specific_force(q2, r2)], 1), fps, 1)
+    d, rep = ine.joint_heading(A[2:-2, 0], B[2:-2, 0], A[2:-2, 1], B[2:-2, 1])
+    assert abs(np.degrees(d) - 4.0) < 0.1, rep
+    assert np.abs(np.array(rep["r1_m"]) - r1).max() < 2e-3 and np.abs(np.array(rep["r2_m"]) - r2).max() < 2e-3
+    assert np.isnan(ine.joint_heading(A[:5, 0], B[:5, 0], A[:5, 1], B[:5, 1])[0])   # too few frames
+
+
 @pytest.mark.slow
 def test_self_calibration_on_the_test_split(tmp_path, monkeypatch):
-    """Two subjects, walking2 / acting3 / freestyle3, 20 s each. Measured: true 10.3 mm, auto 11.7 mm
-    (+13 %): the 10 % target is NOT reached on this set. What is left: the arms', trunk's and feet's
-    own heading offsets, which no hinge observes (only the knees are used), and the mounts fitted
-    to a 1 s hold. Asserted: the gap stays below 25 % and no sensor's heading is 20° off (the old
-    failure: ~90° off, ~100 mm)."""
+    """Two subjects, walking2 / acting3 / freestyle3, 20 s each. Measured: true 10.33 mm, auto
+    11.15 mm (+8.0 %; per sequence −4 % to +22 %), worst sensor heading 5.2° off. Every sensor's
+    heading is refined on the kinematic chain (the accelerations at shared joints); what is left is
+    mostly the mounts fitted to a 1 s hold (true headings with those mounts: +2.7 %). Asserted: the
+    issue's 10 % on the mean and no sensor's heading 20° off (the old failure: ~90° off, ~100 mm)."""
     root = _generate(tmp_path / "d", monkeypatch, ["walking2", "acting3", "freestyle3"], seconds=20, subjects=2)
     rows = _compare(root)
     true = np.mean([r[0] for r in rows.values()])
     auto = np.mean([r[1] for r in rows.values()])
-    assert auto <= 1.25 * true, rows
+    assert auto <= 1.10 * true, rows
     assert max(r[2] for r in rows.values()) < 20.0, rows
