@@ -16,6 +16,7 @@ Modules: :mod:`.humanoid` (body shapes, the MJCF humanoid), :mod:`.motions` (the
 library), :mod:`.sources` (one loader for procedural and BVH motions), :mod:`.retarget`
 (its joint maps: :mod:`.joint_maps`; the source cleaned first: :mod:`.source_cleaning`),
 :mod:`.playback` (kinematic; its feet on the floor: :mod:`.ground_contact`), :mod:`.physics`, :mod:`.imu`, :mod:`.render`, :mod:`.rig`,
+:mod:`.body_mesh` (a skinned Anny body fitted to a skeleton; not yet used by the generator),
 :mod:`.generate` and :mod:`.engines` (where shards run), :mod:`.replay` (a recording's ground truth played
 in the studio).
 """
@@ -30,6 +31,7 @@ _EXPORTS = {
     "load_motion": "sources",
     "BodyShape": "humanoid", "SUBJECT_SHAPES": "humanoid", "Humanoid": "humanoid",
     "compile_humanoid": "humanoid", "random_shape": "humanoid",
+    "BodyMesh": "body_mesh", "fit_phenotype": "body_mesh", "load_body_data": "body_mesh",
     "library": "motions",
     "prepare_motion": "retarget", "retarget_motion": "retarget",
     "JOINT_MAPS": "joint_maps", "match_scheme": "joint_maps",
