@@ -59,6 +59,21 @@ def _write_payload(path, marker, kind: str):
 KINDS = ("torch-open", "torch-system", "pickle2", "pickle")
 
 
+def _unpickle_torch_archive(path):
+    """What an unsafe ``torch.load`` does with the file: unpickle the archive's ``data.pkl`` with
+    any class allowed (tensor storages, loaded by persistent id, are left out)."""
+    import io
+    import zipfile
+
+    class _Unpickler(pickle.Unpickler):
+        def persistent_load(self, pid):
+            return None
+
+    with zipfile.ZipFile(path) as z:
+        data = z.read(next(n for n in z.namelist() if n.endswith("data.pkl")))
+    _Unpickler(io.BytesIO(data)).load()
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_the_payload_is_live_when_loaded_unsafely(tmp_path, kind):
     """The oracle: the same file does create its marker through an unsafe load."""
@@ -66,7 +81,7 @@ def test_the_payload_is_live_when_loaded_unsafely(tmp_path, kind):
     _write_payload(tmp_path / "model.pt", marker, kind)
     assert not marker.exists()
     if kind.startswith("torch"):
-        torch.load(tmp_path / "model.pt", weights_only=False)
+        _unpickle_torch_archive(tmp_path / "model.pt")
     else:
         with open(tmp_path / "model.pt", "rb") as f:
             pickle.load(f)
