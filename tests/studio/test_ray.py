@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 import totalcap.sim  # noqa: F401  (MUJOCO_GL before mujoco)
+from totalcap.sim.core.errors import UserError
 from totalcap.sim.studio.engines import RayEngine, make_engine
 from totalcap.sim.core.errors import UserError
 from totalcap.sim.studio.generate import GenerateConfig, generate, plan_shards, run_shard
@@ -94,12 +95,15 @@ def reference(wave_bvh, file_hashes, tmp_path_factory):
     return cfg, file_hashes(Path(cfg.out))
 
 
-def _attempt(cfg, shard, progress=None, *, log_dir, kill=()):
+def _attempt(cfg, shard, progress=None, *, log_dir, kill=(), fail=()):
     """run_shard, logging each attempt; a shard in ``kill`` dies (``os._exit``) mid-shard on its
-    first attempt, once its frames are rendered and its temporary folder is half written."""
+    first attempt, once its frames are rendered and its temporary folder is half written; a shard
+    in ``fail`` raises a shard error of its own (a UserError) on every attempt."""
     log = Path(log_dir)
     with open(log / f"{shard.subject}_{shard.seq}.attempts", "a") as f:
         f.write(f"{os.getpid()}\n")
+    if shard.key in fail:
+        raise UserError(f"{shard.key}: a bad input of its own")
     if shard.key in kill and not (log / f"{shard.subject}_{shard.seq}.killed").exists():
         def die(n):
             (log / f"{shard.subject}_{shard.seq}.killed").write_text("1")
@@ -145,30 +149,31 @@ def test_killed_task_is_retried_and_bad_bvh_is_reported(file_hashes, ray_local, 
     m.mkdir()
     for p in Path(cfg.motions[0]).iterdir():
         (m / p.name).write_bytes(p.read_bytes())
-    (m / "zz_kick.bvh").write_text(BAD_BVH)            # planned as acting2, fails in run_shard
+    (m / "zz_kick.bvh").write_text(BAD_BVH)            # cannot be retargeted: skipped when planning
     logs = tmp_path / "logs"
     logs.mkdir()
     out = replace(cfg, motions=(str(m),), out=str(tmp_path / "o"))
-    run = functools.partial(_attempt, log_dir=str(logs), kill=("S1/walking1",))
+    run = functools.partial(_attempt, log_dir=str(logs), kill=("S1/walking1",), fail=("S2/acting1",))
     msgs = []
     generate(out, progress=False, log=msgs.append, engine=RayEngine(output="shared", run=run))
     assert (logs / "S1_walking1.killed").exists()       # the first attempt did die
     att = _attempts(logs)
     assert att.pop("S1/walking1") == 2                  # ... and Ray retried it
-    assert att == {"S1/acting1": 1, "S2/acting1": 1, "S2/walking1": 1,
-                   "S1/acting2": 1, "S2/acting2": 1}    # a bad input is not retried
+    assert att == {"S1/acting1": 1, "S2/acting1": 1, "S2/walking1": 1}   # a shard's own error is not retried
     # the good shards' data files are the local ones byte for byte, and the killed attempt's
     # .tmp folder is gone (shard.json differs: it names the copied BVH and another config)
     def data(h):
         return {k: v for k, v in h.items() if k != "manifest.json" and not k.endswith("shard.json")}
 
-    assert data(file_hashes(Path(out.out))) == data(ref)
+    assert data(file_hashes(Path(out.out))) == {k: v for k, v in data(ref).items() if not k.startswith("S2/acting1/")}
     man = json.loads((Path(out.out) / "manifest.json").read_text())
-    assert sorted(man["shards"]) == ["S1/acting1", "S1/walking1", "S2/acting1", "S2/walking1"]
-    bad = sorted(s["shard"] for s in man["skipped"])
-    assert bad == ["S1/acting2", "S2/acting2"] and all("UserError" in s["error"] for s in man["skipped"])
-    assert all("naming scheme" in s["error"] and "Traceback" not in s["error"] for s in man["skipped"])
-    assert sum("S1/acting2 failed" in s for s in msgs) == 1
+    assert sorted(man["shards"]) == ["S1/acting1", "S1/walking1", "S2/walking1"]
+    failed = [s for s in man["skipped"] if "shard" in s]
+    assert [s["shard"] for s in failed] == ["S2/acting1"] and "UserError: S2/acting1: a bad input" in failed[0]["error"]
+    unplanned = [s for s in man["skipped"] if "shard" not in s]
+    assert len(unplanned) == 1 and "zz_kick.bvh: cannot be retargeted" in unplanned[0]["error"]
+    assert all("Traceback" not in s["error"] for s in man["skipped"])
+    assert sum("S2/acting1 failed" in s for s in msgs) == 1
 
 
 @pytest.mark.slow
