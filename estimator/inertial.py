@@ -76,6 +76,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from totalcap.sim.core import conventions as cv
+from totalcap.sim.core.errors import ModalityUnavailable
 from totalcap.sim.core.interpolation import slerp_at
 from totalcap.sim.core.skeleton import Skeleton, forward_kinematics, local_from_global
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_PARENTS, TC_SENSORS
@@ -968,7 +969,7 @@ def _imu_streams(seq) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]
         valid = np.asarray(imu.valid)[:T] | partial
     sensors = tuple(getattr(imu, "names", TC_SENSORS))
     if set(sensors) != set(TC_SENSORS):
-        raise ValueError(f"sequence IMU names {sensors} are not the 13 TotalCapture sensors")
+        raise ModalityUnavailable(f"sequence IMU names {sensors} are not the 13 TotalCapture sensors")
     order = [sensors.index(s) for s in TC_SENSORS]
     quat = quat[:, order]
     valid = None if valid is None else valid[:, order]

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from totalcap.sim.core.errors import ModalityUnavailable
 from totalcap.sim.core.skeleton import Skeleton
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS
 
@@ -114,7 +115,7 @@ class LiveEstimator:
         self.inertial = skeleton is not None and q_ref is not None and q_ib is not None
         if self.inertial:
             if set(self.sensors) != set(TC_SENSORS):
-                raise ValueError(f"sensors {self.sensors} are not the 13 TotalCapture sensors")
+                raise ModalityUnavailable(f"sensors {self.sensors} are not the 13 TotalCapture sensors")
             self.q_ref = np.asarray(q_ref, float).reshape(len(self.sensors), 4)
             self.q_ib = np.asarray(q_ib, float).reshape(len(self.sensors), 4)
             self._tc_idx = [skeleton.index(n) for n in TC_JOINTS]

@@ -153,3 +153,25 @@ def test_a_rig_the_visual_branch_refuses_gives_the_imu_rows(tiny_dataset, model_
     assert len(refused) == 1 and refused[0].startswith("the visual branch failed: capture_region")
     ref = estimate_sequence(seq, root="gt", calibration="files")
     assert doc["mpjpe_mm"]["imu"]["mean"] == pytest.approx(ref.errors["mpjpe_abs_mm"], abs=1e-6)
+
+
+def _drop_sensor(folder, name):
+    """Rewrite every ``.sensors`` file of ``folder`` without sensor ``name`` (header count too)."""
+    for f in folder.rglob("*.sensors"):
+        lines = f.read_text().splitlines()
+        n, T = (int(x) for x in lines[0].split())
+        out = [f"{n - 1}\t{T}"]
+        for i in range(1, len(lines), n + 1):
+            out += [lines[i]] + [ln for ln in lines[i + 1:i + 1 + n] if not ln.startswith(name)]
+        f.write_text("\n".join(out) + "\n")
+
+
+def test_an_imu_stream_without_a_sensor_gives_the_visual_rows(tiny_dataset, model_dir, tmp_path, capsys):
+    """Twelve sensors and no calibration files: the inertial branch refuses the sequence; the table
+    has the visual rows and says why the others are absent (no traceback)."""
+    data = _copy(tiny_dataset, tmp_path / "d", "calib_imu")
+    _drop_sensor(data, "R_Foot")
+    doc, out = _evaluate(data, model_dir, tmp_path, capsys)
+    _check_rows(doc, out, {"pvh", "pvh_tsp"})
+    refused = doc["sequences"][KEY]["refused"]
+    assert len(refused) == 1 and refused[0].startswith("the inertial branch failed: sequence IMU names")
