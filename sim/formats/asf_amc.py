@@ -204,7 +204,7 @@ def _hierarchy(asf: _Asf, rows: list[tuple[int, str]]) -> None:
 
 
 def _parse_asf(path: Path) -> _Asf:
-    lines = tx.read_lines(path)
+    lines = tx.read_lines(path, fallback="latin-1")   # ASCII fields; comments may be Latin-1
     sec = _sections(path, lines)
     asf = _Asf(path, {}, {})
     _units_root(asf, sec)
@@ -247,7 +247,7 @@ def _tree(asf: _Asf) -> tuple[list[str], list[int], np.ndarray, list[str], list[
 
 def _parse_amc(path: Path, asf: _Asf) -> tuple[dict[str, np.ndarray], bool, list[int]]:
     """``({bone: (T, n_dof) values}, radians, 1-based line of each frame)`` of an AMC file."""
-    lines = tx.read_lines(path)
+    lines = tx.read_lines(path, fallback="latin-1")   # ASCII fields; comments may be Latin-1
     ndof = {n: len(b.dof) for n, b in asf.bones.items() if b.dof}
     ndof["root"] = len(asf.root_order)
     radians = asf.radians
@@ -329,7 +329,9 @@ def _local_rotations(asf: _Asf, names: list[str], amc: dict[str, np.ndarray], ra
 
 def asf_beside(amc_path) -> Path:
     """The ASF skeleton of ``amc_path``: ``<stem>.asf`` beside it, else ``<subject>.asf`` (CMU's
-    ``86_01.amc`` -> ``86.asf``), else the only ``.asf`` in its folder; UserError when none."""
+    ``86_01.amc`` -> ``86.asf``), else the only ``.asf`` in its folder, else the one ``.asf`` whose
+    name the clip's name starts with at a ``_`` (HDM05's ``HDM_mm_squat_001_120.amc`` ->
+    ``HDM_mm.asf``, the longest such name); UserError when none fits."""
     amc_path = Path(amc_path)
     folder = amc_path.parent
     for cand in (amc_path.with_suffix(".asf"), folder / f"{amc_path.stem.split('_')[0]}.asf"):
@@ -338,6 +340,9 @@ def asf_beside(amc_path) -> Path:
     found = sorted(folder.glob("*.asf")) + sorted(folder.glob("*.ASF"))
     if len(found) == 1:
         return found[0]
+    prefixed = [f for f in found if amc_path.stem.lower().startswith(f.stem.lower() + "_")]
+    if prefixed:
+        return max(prefixed, key=lambda f: len(f.stem))
     raise UserError(f"no ASF skeleton found for {amc_path} (looked for {amc_path.stem}.asf, "
                     f"{amc_path.stem.split('_')[0]}.asf, or a single .asf in {folder}); pass it with --asf"
                     if not found else f"several .asf files beside {amc_path}: {[f.name for f in found]}; "

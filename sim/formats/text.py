@@ -42,11 +42,16 @@ MAX_IMAGE_SIDE = 100_000
 """Largest accepted image width / height, pixels."""
 
 
-def read_text(path: str | os.PathLike) -> str:
+def read_text(path: str | os.PathLike, fallback: str | None = None) -> str:
     """The text of ``path``: its bytes decoded as UTF-8, a leading byte-order mark dropped.
 
+    ``fallback`` (e.g. ``'latin-1'``) decodes a file that is not UTF-8 instead of refusing it,
+    for formats whose fields are ASCII and whose exporters write comments in a local code page
+    (HDM05's AMC files name a folder "für Bonn" in Latin-1).
+
     Raises:
-        FormatError: the file cannot be read, or is not UTF-8 (line and byte offset named).
+        FormatError: the file cannot be read, or is not UTF-8 and no ``fallback`` is given
+            (line and byte offset named).
     """
     path = Path(path)
     try:
@@ -56,14 +61,16 @@ def read_text(path: str | os.PathLike) -> str:
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
+        if fallback is not None:
+            return data.decode(fallback)
         line = data.count(b"\n", 0, e.start) + 1
         raise FormatError(path, line, f"not UTF-8 text: byte 0x{data[e.start]:02x} at offset {e.start} "
                                       f"(save the file as UTF-8)") from None
 
 
-def read_lines(path: str | os.PathLike) -> list[str]:
+def read_lines(path: str | os.PathLike, fallback: str | None = None) -> list[str]:
     """:func:`read_text` split into lines (``str.splitlines``: LF, CRLF and CR ends)."""
-    return read_text(path).splitlines()
+    return read_text(path, fallback).splitlines()
 
 
 def numbered_lines(path: str | os.PathLike) -> list[tuple[int, str]]:

@@ -131,6 +131,20 @@ def test_asf_found_beside_the_amc(pair, tmp_path):
         asf_beside(lone / "x.amc")
 
 
+def test_hdm05_layout_two_skeletons_and_a_latin1_comment(pair, tmp_path):
+    """HDM05 keeps several actors' skeletons in one folder (HDM_mm.asf, HDM_tr.asf) and names
+    each clip after its actor; some AMC headers name a folder in Latin-1 ("für")."""
+    for actor in ("HDM_mm", "HDM_tr"):
+        (tmp_path / f"{actor}.asf").write_text(ASF)
+    amc = tmp_path / "HDM_tr_grabHighR_025_120.amc"
+    amc.write_bytes(AMC.replace("#!OML:ASF t.asf", "#!OML:ASF X:\\f\u00fcr Bonn\\t.asf").encode("latin-1"))
+    assert b"\xfc" in amc.read_bytes()
+    assert asf_beside(amc) == tmp_path / "HDM_tr.asf"
+    np.testing.assert_allclose(read_motion_file(amc).fk()[0], read_asf_amc(*pair).fk()[0])
+    with pytest.raises(UserError, match="several .asf"):
+        asf_beside(tmp_path / "other_01.amc")
+
+
 @pytest.mark.parametrize("where,old,new,field", [
     ("asf", "length 9\n    axis 0 0 90", "length -9\n    axis 0 0 90", "length"),
     ("asf", "direction 0 -1 0\n    length 9\n    axis 0 0 90", "direction 0 0 0\n    length 9\n    axis 0 0 90",
