@@ -25,7 +25,8 @@ def load_motion(source, skeleton: Skeleton, *, seed: int = 0, seconds: float = 8
     Sources:
 
     - ``'procedural:NAME'`` with NAME a sequence of the library (``walking1``, ``rom2``, ...):
-      :func:`totalcap.sim.studio.motions.library` of ``seed`` and ``seconds``; NAME a generator
+      :func:`totalcap.sim.studio.motions.library` of ``seed`` and ``seconds`` (the extra sequences
+      ``crouch1``, ``kneel2``, ... :func:`totalcap.sim.studio.motions.extra_library`); NAME a generator
       kind (``walking``, ``rom``, ``freestyle``, ``acting``): that generator with the rng
       ``np.random.default_rng(seed)``, ``seconds`` and ``params`` (e.g. ``stops=False``). The
       motion is drawn on ``draw_on`` (default ``skeleton``) and retargeted onto ``skeleton``
@@ -72,12 +73,15 @@ def load_motion(source, skeleton: Skeleton, *, seed: int = 0, seconds: float = 8
 
 def _procedural(name: str, skeleton: Skeleton, seed: int, seconds: float, params: dict) -> Motion:
     """The library sequence ``name`` (``walking1``) or generator ``name`` (``walking``) on ``skeleton``."""
-    from totalcap.sim.studio.motions import GENERATORS, library
+    from totalcap.sim.studio.motions import EXTRA_GENERATORS, EXTRA_NAMES, GENERATORS, extra_library, library
 
-    if name in GENERATORS:
-        return GENERATORS[name](skeleton, np.random.default_rng(seed), seconds=float(seconds), **params)
-    names = [f"{kind}{k}" for kind in GENERATORS for k in (1, 2, 3)]
+    gens = {**GENERATORS, **EXTRA_GENERATORS}
+    if name in gens:
+        return gens[name](skeleton, np.random.default_rng(seed), seconds=float(seconds), **params)
+    if name in EXTRA_NAMES and not params:
+        return extra_library(seed, float(seconds), skeleton, names=[name])[name]
+    names = [f"{kind}{k}" for kind in GENERATORS for k in (1, 2, 3)] + list(EXTRA_NAMES)
     if name not in names or params:
         raise ValueError(f"procedural motion {name!r}: expected one of {', '.join(names)} or a generator "
-                         f"({', '.join(GENERATORS)}){'; parameters go to a generator' if params else ''}")
+                         f"({', '.join(gens)}){'; parameters go to a generator' if params else ''}")
     return library(seed, float(seconds), skeleton, names=[name])[name]

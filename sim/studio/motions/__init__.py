@@ -13,7 +13,9 @@ quaternions w x y z (:mod:`totalcap.sim.core.conventions`).
   apart, the body moving about its supporting foot.
 * :func:`acting` — upper-body gestures over a few slow steps and turns.
 
-:func:`library` names them like TotalCapture sequences.
+:func:`library` names them like TotalCapture sequences. :func:`extra_library` holds the motions
+where real motion is thin (:mod:`totalcap.sim.studio.motions.extra`: crouching, kneeling, jumping,
+turning on the spot, arm work above the head, sitting on the floor), apart from the library.
 """
 from __future__ import annotations
 
@@ -30,6 +32,12 @@ from totalcap.sim.studio.motions.walking import walking
 
 GENERATORS = {"rom": range_of_motion, "walking": walking, "freestyle": random_smooth, "acting": acting}
 """TotalCapture sequence type -> generator."""
+
+from totalcap.sim.studio.motions.extra import EXTRA_GENERATORS  # noqa: E402  crouch, kneel, jump, turn, ...
+
+EXTRA_NAMES = tuple(f"{kind}{k}" for kind in EXTRA_GENERATORS for k in (1, 2))
+"""The sequences of :func:`extra_library` ('crouch1', 'crouch2', 'kneel1', ...): motions outside the
+TotalCapture sequence types, not part of :func:`library` (``generate --motions procedural-extra``)."""
 
 
 def sequence_rng(seed: int, name: str) -> np.random.Generator:
@@ -59,4 +67,22 @@ def library(seed: int, seconds: float, skeleton: Skeleton | None = None, names=N
     return out
 
 
-__all__ = ["library", "walking", "range_of_motion", "random_smooth", "acting", "GENERATORS", "sequence_rng"]
+def extra_library(seed: int, seconds: float, skeleton: Skeleton | None = None, names=None) -> dict[str, Motion]:
+    """The extra sequences :data:`EXTRA_NAMES` (or the subset ``names``) like :func:`library`: each
+    ``seconds`` long at 60 fps on ``skeleton``, drawn with :func:`sequence_rng` of (seed, its name)."""
+    if skeleton is None:
+        from totalcap.sim.core.topology import default_skeleton
+
+        skeleton = default_skeleton(1.75)
+    out = {}
+    for name in EXTRA_NAMES:
+        if names is not None and name not in names:
+            continue
+        gen = EXTRA_GENERATORS[name.rstrip("0123456789")]
+        m = gen(skeleton, sequence_rng(seed, name), float(seconds), name=name)
+        m.meta.update({"seed": int(seed), "sequence": name})
+        out[name] = m
+    return out
+
+
+__all__ = ["library", "extra_library", "EXTRA_GENERATORS", "EXTRA_NAMES", "walking", "range_of_motion", "random_smooth", "acting", "GENERATORS", "sequence_rng"]
