@@ -40,6 +40,13 @@ def write_media(seq, pred: np.ndarray, out_dir: Path, cam_name: str = "cam1", se
     return png, mp4
 
 
+def model_body(model) -> str:
+    """The visible body the demo draws for ``model``: 'mesh' when the model was trained on mesh
+    mattes (its ``meta['bodies']``, see :func:`totalcap.estimator.train.training_bodies`), else
+    'capsules' — a model meets the silhouettes it learned (the bundled model today: capsules)."""
+    return "mesh" if "mesh" in (model.meta.get("bodies") or ["capsules"]) else "capsules"
+
+
 def run_demo(out: str | Path = "totalcap_demo", model: str = "bundled", seed: int = 2026, subjects: int = 2,
              seconds: float = 5.0, workers: int = 2, resolution=(320, 180), log=print) -> dict:
     """Generate, estimate, report; returns the evaluation document."""
@@ -56,7 +63,7 @@ def run_demo(out: str | Path = "totalcap_demo", model: str = "bundled", seed: in
         f"{seconds:.0f} s each, 8 cameras, 13 IMUs -> {data}")
     cfg = GenerateConfig(motions=("procedural",), out=str(data), subjects=subjects, seed=seed, seconds=seconds,
                          resolution=tuple(resolution), imu_noise="xsens", matte_noise="default",
-                         sequences=TEST_SEQUENCES, first_subject=4)
+                         sequences=TEST_SEQUENCES, first_subject=4, body=model_body(mdl))
     generate(cfg, progress=True, workers=workers)
     log(f"[2/3] running the model ({'bundled' if model == 'bundled' else model}) on {data}")
     doc = evaluate(data, mdl, split="test", log=None)

@@ -54,6 +54,7 @@ from totalcap.sim.core.errors import UserError, atomic_path, atomic_write_text
 from totalcap.estimator.evaluate import METRICS, evaluate, select_sequences
 from totalcap.estimator.metrics import ROW_TITLES, ROWS
 from totalcap.estimator.model import BUNDLED_DIR, MODEL_FILE, TotalCaptureModel, save_json
+from totalcap.sim.studio.imu import IMU_ERROR_FIELDS, MAX_PACKET_LOSS  # noqa: F401  (re-exported: the scaled fields)
 
 WHATS = ("cameras", "pvh-resolution", "train-volume", "imu-noise", "matte-noise")
 DEFAULT_LEVELS = {
@@ -70,34 +71,15 @@ X_LABELS = {"cameras": "number of cameras", "pvh-resolution": "PVH grid (voxels 
 TITLES = {"cameras": "Camera count", "pvh-resolution": "PVH resolution", "train-volume": "Training volume",
           "imu-noise": "IMU noise robustness", "matte-noise": "Matte noise robustness"}
 
-# ImuErrorModel fields that are error magnitudes (scaled); the others (frames, field geometry,
-# time constants, the fraction of a disturbance the fusion follows, burst length, the
-# calibration procedure) describe the sensor and the studio and are kept.
-IMU_ERROR_FIELDS = ("acc_noise_ug", "acc_bias_rw_ug", "acc_bias_mps2", "gyro_noise_dps", "gyro_bias_rw_dps",
-                    "gyro_bias_dps", "mag_noise_mgauss", "mag_disturbance", "ori_tilt_deg", "ori_heading_deg",
-                    "ori_heading_drift_deg", "mount_misalign_deg", "soft_tissue_scale", "packet_loss",
-                    "time_offset_s")
-MAX_PACKET_LOSS = 0.5
-
 
 # ---------------------------------------------------------------------------
 # Building blocks
 # ---------------------------------------------------------------------------
 def scale_imu_errors(model, factor: float):
-    """An :class:`totalcap.sim.studio.imu.ImuErrorModel` with every error magnitude (:data:`IMU_ERROR_FIELDS`:
-    white noise, bias walk and constant bias densities/stds, magnetic disturbance, orientation
-    errors, mounting misalignment, soft-tissue gain, packet loss, time-offset range) times
-    ``factor`` (>= 0); the packet-loss fraction is capped at :data:`MAX_PACKET_LOSS`.
-    ``factor=0`` zeroes every error the ``'none'`` preset zeroes, but keeps ``model``'s
-    calibration procedure (``calib_pose``)."""
-    if not factor >= 0:
-        raise ValueError(f"IMU error scale must be >= 0, got {factor}")
-    vals = {}
-    for name in IMU_ERROR_FIELDS:
-        v = getattr(model, name)
-        vals[name] = tuple(float(x) * factor for x in v) if isinstance(v, tuple) else float(v) * factor
-    vals["packet_loss"] = min(vals["packet_loss"], MAX_PACKET_LOSS)
-    return replace(model, **vals)
+    """:meth:`totalcap.sim.studio.imu.ImuErrorModel.scaled`: every error magnitude
+    (:data:`IMU_ERROR_FIELDS`) times ``factor`` (>= 0), the packet-loss fraction capped at
+    :data:`MAX_PACKET_LOSS`; the calibration procedure (``calib_pose``) kept."""
+    return model.scaled(factor)
 
 
 def camera_counts(n: int) -> list[int]:
@@ -200,10 +182,12 @@ def dataset_generate_config(data, out):
     if "resolution" in d:
         d["resolution"] = tuple(d["resolution"])
     for m in d["motions"]:
-        if m != "procedural" and not Path(m).exists():
+        if m not in ("procedural", "procedural-extra") and not Path(m).exists():
             raise UserError(f"{p}: the dataset's motion source {m} is not there (relative paths are relative to "
                             "where `totalcap generate` ran: run the study from there)")
-    if d.get("rig") and not Path(d["rig"]).exists():
+    if d.get("noise_scale") is not None:
+        d["noise_scale"] = tuple(d["noise_scale"])
+    if d.get("rig") and d["rig"] != "random" and not Path(d["rig"]).exists():
         raise UserError(f"{p}: the dataset's rig {d['rig']} is not there")
     return GenerateConfig(**{**d, "out": str(out)}), man
 

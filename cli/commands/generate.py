@@ -17,14 +17,27 @@ def _resolution(text: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
+def _noise_scale(text: str) -> tuple[float, float]:
+    m = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*:\s*(\d+(?:\.\d*)?|\.\d+)\s*", text)
+    if not m or not float(m[1]) <= float(m[2]) <= 100:
+        raise argparse.ArgumentTypeError(f"expected LO:HI with 0 <= LO <= HI <= 100, such as 0:4, got {text!r}")
+    return float(m[1]), float(m[2])
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motions", nargs="+", type=opt.text, required=True, metavar="PATH",
-                   help="BVH files, folders of BVH files, and/or 'procedural' (the built-in motion library)")
+                   help="BVH files, folders of BVH files, and/or 'procedural' (the built-in motion library) "
+                        "and 'procedural-extra' (crouch, kneel, jump, turn, overhead, floorsit)")
     p.add_argument("--out", type=opt.text, required=True, metavar="DIR", help="output folder (rerun to resume)")
     p.add_argument("--subjects", type=opt.subjects, default=5, metavar="N", help="subjects S1..SN (default 5)")
-    p.add_argument("--rig", type=opt.text, metavar="FILE.cal",
-                   help="camera rig as a TotalCapture calibration.cal (default: "
-                                                      "the built-in TotalCapture-like 8-camera rig)")
+    p.add_argument("--rig", type=opt.text, metavar="FILE.cal|random",
+                   help="camera rig as a TotalCapture calibration.cal, or 'random': a rig per subject x sequence "
+                        "drawn from its seed (6-12 cameras round typical studios; its calibration.cal in the "
+                        "sequence folder) (default: the built-in TotalCapture-like 8-camera rig)")
+    p.add_argument("--noise-scale", type=_noise_scale, metavar="LO:HI",
+                   help="per subject x sequence, scale the IMU and the matte noise by two factors drawn "
+                        "uniformly in [LO, HI] (e.g. 0:4; in each shard's record; the calibration.cal is then "
+                        "written per sequence)")
     p.add_argument("--resolution", type=_resolution, default=(480, 270), metavar="WxH",
                    help="matte resolution (default 480x270)")
     p.add_argument("--imu-noise", type=opt.text, default="xsens", metavar="none|xsens|harsh|PRESET.json",
@@ -57,6 +70,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--physics", action="store_true",
                    help="physics playback (floor contact, heel strikes; ground truth = the simulated body) "
                         "instead of kinematic; an untrackable motion falls back to kinematic with a warning")
+    p.add_argument("--body", choices=("mesh", "capsules"), default="mesh",
+                   help="the visible body of the mattes: 'mesh', each subject's skinned Anny mesh fitted to its "
+                        "shape (in the manifest under subjects.S<n>.body), or 'capsules', the capsule mannequin "
+                        "(default mesh; 'capsules' resumes a dataset made before the option)")
+    p.add_argument("--garments", choices=("on", "off"), default="on",
+                   help="with the mesh body, dress each subject in clothes and hair drawn from its seed "
+                        "(recorded under subjects.S<n>.body.garment; default on)")
 
 
 def run(args) -> int:
@@ -82,7 +102,9 @@ def run(args) -> int:
                          sequences=tuple(s.strip().lower() for s in args.sequences.split(",")) if args.sequences else None,
                          resolution=tuple(args.resolution), imu_noise=imu_noise, matte_noise=args.matte_noise,
                          seed=args.seed, max_frames=args.max_frames, seconds=args.seconds, quat_order=args.quat_order,
-                         physics=args.physics, ground_contact=args.ground_contact == "on")
+                         physics=args.physics, ground_contact=args.ground_contact == "on",
+                         noise_scale=args.noise_scale, body=args.body,
+                         garments=args.garments == "on")
     t0 = time.perf_counter()
     from totalcap.sim.studio.engines import make_engine
 

@@ -11,6 +11,8 @@ The layout (FORMATS.md; what ``totalcap generate`` writes and the readers find):
     ROOT/S1/acting1/acting1_ZXY_Yup.bvh      the played motion on the subject's skeleton
     ROOT/S1/acting1/TC_S1_acting1_cam1_matte.mkv ...  one matte video per camera
     ROOT/S1/acting1/shard.json               the generator's record of this sequence
+    ROOT/S1/acting1/calibration.cal          this sequence's own cameras (a studio per sequence:
+                                             ``generate --rig random``), preferred over the root one
 
 Subjects are ``S<n>``; sequences lower-case letters then digits (``acting1``); cameras
 ``cam<k>``. Real downloads use other folders and case (:func:`classify` knows them).

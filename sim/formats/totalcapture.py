@@ -25,7 +25,7 @@ The file conventions (FORMATS.md) are converted **here and nowhere else**:
   orientation file's convention; ``*_from_internal`` / :func:`imu_calibration_to_vicon` are the
   inverses) so that ``R_bone_int = R_ref_int @ R_imu @ R_ib_int.T`` gives :attr:`Sequence.gt_ori`.
 * ``calibration.cal``: :func:`totalcap.sim.formats.calibration.read_calibration` (cameras in the
-  internal frame). Matte videos: :mod:`totalcap.sim.formats.mattes`. File names:
+  internal frame; a sequence's own file before the dataset's, :func:`discover`). Matte videos: :mod:`totalcap.sim.formats.mattes`. File names:
   :mod:`totalcap.sim.formats.layout`.
 
 Every text file is read through :mod:`totalcap.sim.formats.text` (UTF-8, a byte-order mark
@@ -742,7 +742,9 @@ class SequenceRef:
         files: kind -> path, kinds ``gt_pos gt_ori sensors_aux sensors_xsens sensors_other
             calib_ref calib_bone bvh``.
         mattes, videos: camera name (``'cam1'``...) -> path.
-        calibration: the dataset's ``calibration.cal`` (the shallowest under the root) or None.
+        calibration: the sequence's own ``calibration.cal`` (in a folder naming its subject and
+            sequence, e.g. ``S1/acting1/``: a studio per sequence) when it has one, else the
+            dataset's (the shallowest under the root outside such folders), or None.
     """
 
     subject: str
@@ -797,7 +799,7 @@ def _add_file(refs: dict, rel: tuple[str, ...], path: Path) -> None:
 
 
 def _finish(ref: SequenceRef, calib: Path | None) -> SequenceRef:
-    """One BVH kind, the dataset calibration, cameras in number order."""
+    """One BVH kind, the sequence's calibration ``calib``, cameras in number order."""
     if "bvh" in ref.files:
         ref.files.pop("bvh_other", None)
     elif "bvh_other" in ref.files:
@@ -819,24 +821,31 @@ def discover(root: str | os.PathLike) -> list[SequenceRef]:
     ``S1_vicon/``, ``s1_Gyro_Mag/``, ``s1_imu/``): a file's subject and sequence come from its
     name when it carries them, else from the nearest enclosing folder named like a subject
     (``s1``, ``S1_vicon``) or a sequence (``acting1``). Hidden files and folders (the
-    generator's temporary ones) are skipped.
+    generator's temporary ones) are skipped. A ``calibration.cal`` in a folder that names a
+    subject and a sequence (``S1/acting1/calibration.cal``) is that sequence's own and is
+    preferred over the dataset's one (see :attr:`SequenceRef.calibration`).
     """
     root = Path(root)
     if not root.is_dir():
         raise FormatError(root, None, "dataset root: not a folder")
     refs: dict[tuple[int, str], SequenceRef] = {}
     calibs = []
+    own: dict[tuple[int, str], Path] = {}      # (subject, seq) -> the sequence's own calibration
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
         rel = Path(dirpath).relative_to(root).parts
         for fn in sorted(f for f in filenames if not f.startswith(".")):
             path = Path(dirpath) / fn
             if fn.lower() == layout.CALIBRATION:
-                calibs.append((len(rel), str(path), path))
+                subj, seq = _subject_and_seq(rel, None, None)
+                if subj and seq:
+                    own.setdefault((int(subj), seq), path)
+                else:
+                    calibs.append((len(rel), str(path), path))
             else:
                 _add_file(refs, rel, path)
     calib = min(calibs)[2] if calibs else None
-    out = [_finish(refs[key], calib) for key in sorted(refs)]
+    out = [_finish(refs[key], own.get(key, calib)) for key in sorted(refs)]
     return [r for r in out if r.files or r.mattes or r.videos]
 
 

@@ -13,7 +13,7 @@ the renderer load only when a name that needs them is asked for)::
     motion, _ = load_motion("procedural:walking1", h.skeleton, seconds=4.0)
 
 Modules: :mod:`.humanoid` (body shapes, the MJCF humanoid), :mod:`.motions` (the procedural
-library), :mod:`.sources` (one loader for procedural and BVH motions), :mod:`.retarget`
+library; :mod:`.augment`: more motion from a few clips), :mod:`.sources` (one loader for procedural and BVH motions), :mod:`.retarget`
 (its joint maps: :mod:`.joint_maps`; the source cleaned first: :mod:`.source_cleaning`),
 :mod:`.playback` (kinematic; its feet on the floor: :mod:`.ground_contact`), :mod:`.physics`, :mod:`.imu`, :mod:`.render`, :mod:`.rig`,
 :mod:`.body_mesh` (a skinned Anny body fitted to a skeleton; not yet used by the generator),
@@ -32,7 +32,9 @@ _EXPORTS = {
     "BodyShape": "humanoid", "SUBJECT_SHAPES": "humanoid", "Humanoid": "humanoid",
     "compile_humanoid": "humanoid", "random_shape": "humanoid",
     "BodyMesh": "body_mesh", "fit_phenotype": "body_mesh", "load_body_data": "body_mesh",
-    "library": "motions",
+    "humanoid_overrides": "body_physics",
+    "GarmentSpec": "garments", "GarmentLayer": "garments", "sample_garment": "garments",
+    "library": "motions", "extra_library": "motions", "augment_clip": "augment",
     "prepare_motion": "retarget", "retarget_motion": "retarget",
     "JOINT_MAPS": "joint_maps", "match_scheme": "joint_maps",
     "iter_playback": "playback",
@@ -40,7 +42,7 @@ _EXPORTS = {
     "PhysicsConfig": "physics", "PhysicsPlayback": "physics", "PhysicsTrackingError": "physics",
     "ImuSimulator": "imu",
     "SilhouetteRenderer": "render",
-    "default_rig": "rig", "load_rig": "rig",
+    "default_rig": "rig", "load_rig": "rig", "random_rig": "rig", "RigRanges": "rig",
     "ReplayConfig": "replay", "replay_dataset": "replay",
 }
 """Public name -> the module of this package that defines it."""

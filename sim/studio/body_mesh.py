@@ -16,8 +16,9 @@ left = +Y), so everything below is metres, Z up, quaternions w x y z::
 * :func:`fit_phenotype` chooses the phenotype whose joints best match a skeleton's bone
   lengths and whose volume matches the body mass, then re-poses the rest mesh onto the
   skeleton's T-pose by linear blend skinning (each segment stretched to the skeleton's bone
-  length, turned onto its bone direction and moved onto its joint; a girth factor closes what
-  volume gap is left): a :class:`BodyMesh`.
+  length, turned onto its bone direction and moved onto its joint, the soles lifted onto the
+  floor; a girth factor closes what volume gap is left): a :class:`BodyMesh`. An optional prior
+  phenotype settles what the bones and the volume leave open (the muscle / weight split).
 * :meth:`BodyMesh.pose` skins the mesh with a motion's global joint rotations, batched.
 """
 from __future__ import annotations
@@ -274,7 +275,8 @@ def repose(data: BodyData, verts: np.ndarray, joints: np.ndarray, skeleton: Skel
     (``s_j``) and across it by ``girth``, turns the bone (smallest rotation) onto the skeleton's
     bone direction and moves the joint onto the skeleton's:
     ``A_j = R_j (girth (I - d_j d_jᵀ) + s_j d_j d_jᵀ)``. A joint whose child point the skeleton
-    lacks keeps its parent's turn and its own length.
+    lacks keeps its parent's turn and its own length. The soles are then lifted onto the
+    skeleton's sole plane (:func:`_flatten_soles`).
     """
     src, dst = _points(data, verts, joints), _skeleton_points(skeleton)
     A = {}
@@ -292,7 +294,36 @@ def repose(data: BodyData, verts: np.ndarray, joints: np.ndarray, skeleton: Skel
     t = r - np.einsum("jab,jb->ja", G, joints)
     W = data.dense_skin()
     M = np.einsum("vj,jab->vab", W, G)
-    return np.einsum("vab,vb->va", M, verts) + W @ t
+    return _flatten_soles(np.einsum("vab,vb->va", M, verts) + W @ t, W, dst)
+
+
+def _flatten_soles(verts: np.ndarray, W: np.ndarray, dst: dict[str, np.ndarray]) -> np.ndarray:
+    """The re-posed mesh with each foot's soles lifted onto the sole plane: the height of the
+    skeleton's toe end site (the floor, z = 0, for the project's skeletons).
+
+    Anny's heel and ball lie 13-19 mm below that plane once the ankle is on the skeleton's. The
+    vertices of a foot below its ankle's height ``z_a`` (those skinned more to that side's foot
+    and shank than to the other's) are compressed vertically, ``z' = z_a - (z_a - z) s`` with
+    ``s = (z_a - z_sole) / (z_a - z_min)``: the lowest goes onto the plane, the ankle ring stays,
+    the map is continuous and monotone (the toe tip, on the plane before, rises by about 1 cm).
+    A foot already above its plane, or a skeleton without toe end sites, is left as it is.
+    """
+    out = verts
+    side_w = {s: W[:, TC_JOINTS.index(f"{s}Foot")] + W[:, TC_JOINTS.index(f"{s}Leg")] for s in ("Left", "Right")}
+    for s, o in (("Left", "Right"), ("Right", "Left")):
+        if f"{s}Toe_End" not in dst:
+            continue
+        za, z_sole = float(dst[f"{s}Foot"][2]), float(dst[f"{s}Toe_End"][2])
+        sel = (side_w[s] > side_w[o]) & (verts[:, 2] < za)
+        if not sel.any() or za <= z_sole:
+            continue
+        z_min = float(verts[sel, 2].min())
+        if z_min >= z_sole:
+            continue
+        if out is verts:
+            out = verts.copy()
+        out[sel, 2] = za - (za - verts[sel, 2]) * ((za - z_sole) / (za - z_min))
+    return out
 
 
 def _parent_dirs(j: str, src: dict, dst: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -301,9 +332,11 @@ def _parent_dirs(j: str, src: dict, dst: dict) -> tuple[np.ndarray, np.ndarray]:
     return src[j] - src[p], dst[j] - dst[p]
 
 
-def _fit_residuals(data: BodyData, phenotype: dict, skeleton: Skeleton, target_l: float) -> np.ndarray:
+def _fit_residuals(data: BodyData, phenotype: dict, skeleton: Skeleton, target_l: float,
+                   prior: dict | None = None, prior_weight: dict | None = None) -> np.ndarray:
     """Bone-length and width differences (m), the relative error of the re-posed mesh's volume
-    (1 % weighs as 1 cm) and a weak pull of the age towards :data:`ADULT_DEFAULT`."""
+    (1 % weighs as 1 cm) and a weak pull of the age towards :data:`ADULT_DEFAULT`; with a
+    ``prior``, instead of that pull, ``prior_weight[p] · (p - prior[p])`` for each of its parameters."""
     skeleton_pts = _skeleton_points(skeleton)
     verts, joints = rest_shape(data, phenotype)
     pts = _points(data, verts, joints)
@@ -313,12 +346,24 @@ def _fit_residuals(data: BodyData, phenotype: dict, skeleton: Skeleton, target_l
         res.append(np.linalg.norm(pts[a] - pts[b]) - np.linalg.norm(skeleton_pts[a] - skeleton_pts[b]))
     vol = float(mesh_volume(repose(data, verts, joints, skeleton), data.faces)) * 1e3
     res.append(1.0 * (vol / target_l - 1.0))
-    res.append(0.05 * (phenotype["age"] - ADULT_DEFAULT["age"]))
+    if prior is None:
+        res.append(0.05 * (phenotype["age"] - ADULT_DEFAULT["age"]))
+    else:
+        res += [prior_weight[k] * (phenotype[k] - v) for k, v in sorted(prior.items())]
     return np.array(res)
 
 
+PRIOR_WEIGHTS = {"muscle": 0.3, "age": 0.1, "gender": 0.1, "weight": 0.02, "proportions": 0.02, "height": 0.02}
+"""Default weights of :func:`fit_phenotype`'s prior per parameter (residual units: metres of bone
+length per unit of the parameter). The bones and the volume leave the muscle / weight split
+nearly free (fitted with the muscle held at 0.1 ... 0.9 the bone rms changes by 0.3 mm and the
+volume is met throughout), so the muscle follows the prior closely, the age too; the weight is
+then set by the volume and the height and proportions by the bones, the prior only breaking ties."""
+
+
 def fit_phenotype(skeleton: Skeleton, mass_kg: float, sex: str | None = None,
-                  data: BodyData | None = None, litres_per_kg: float = LITRES_PER_KG) -> BodyMesh:
+                  data: BodyData | None = None, litres_per_kg: float = LITRES_PER_KG,
+                  prior: dict[str, float] | None = None, prior_weight: float | dict | None = None) -> BodyMesh:
     """The adult phenotype whose joints match ``skeleton``'s bone lengths (and shoulder and hip
     widths) and whose volume is ``mass_kg · litres_per_kg``, re-posed onto the skeleton's rest pose.
 
@@ -328,6 +373,12 @@ def fit_phenotype(skeleton: Skeleton, mass_kg: float, sex: str | None = None,
     meets the volume where the phenotype alone does not. The result is deterministic, and
     :attr:`BodyMesh.rest_joints` are the skeleton's rest positions. The skeleton must hold the 21
     TotalCapture joints; its end sites, where present, size the head, hands and feet.
+
+    ``prior`` (Anny parameters in [0, 1], e.g. a seeded draw) is the start of the fit and a
+    regularizer on each parameter it names, of weight ``prior_weight`` (a number, or one per
+    parameter; None = :data:`PRIOR_WEIGHTS`), replacing the pull of the age to
+    :data:`ADULT_DEFAULT`, so that what the bones and the volume determine only weakly follows it. A ``gender`` in the prior with ``sex`` given fixes Anny's gender at that value,
+    which must lie on the sex's side (< 0.5 male, > 0.5 female).
     """
     from scipy.optimize import least_squares
 
@@ -337,16 +388,27 @@ def fit_phenotype(skeleton: Skeleton, mass_kg: float, sex: str | None = None,
         raise ValueError(f"skeleton lacks the TotalCapture joints {missing}")
     if sex not in (None, "male", "female"):
         raise ValueError(f"sex must be 'male', 'female' or None, got {sex!r}")
-    free = ["height", "weight", "muscle", "proportions", "age"] + (["gender"] if sex is None else [])
+    prior = None if prior is None else {k: float(v) for k, v in prior.items()}
     fixed = {} if sex is None else {"gender": 0.0 if sex == "male" else 1.0}
+    if prior is not None:
+        unknown = set(prior) - set(ADULT_DEFAULT)
+        if unknown or not all(0.0 <= v <= 1.0 for v in prior.values()):
+            raise ValueError(f"prior: parameters of {sorted(ADULT_DEFAULT)} in [0, 1], got {prior}")
+        if sex is not None and "gender" in prior:
+            if (prior["gender"] < 0.5) != (sex == "male") or prior["gender"] == 0.5:
+                raise ValueError(f"prior gender {prior['gender']} is not on the side of sex {sex!r}")
+            fixed = {"gender": prior.pop("gender")}
+        pw = prior_weight if prior_weight is not None else PRIOR_WEIGHTS
+        prior_weight = {k: float(pw[k] if isinstance(pw, dict) else pw) for k in prior}
+    free = ["height", "weight", "muscle", "proportions", "age"] + (["gender"] if sex is None else [])
     lower = [0.62 if k == "age" else 0.0 for k in free]
     target = float(mass_kg) * litres_per_kg
 
     def phen(x):
         return {**ADULT_DEFAULT, **fixed, **dict(zip(free, x))}
 
-    x0 = np.array([ADULT_DEFAULT[k] for k in free])
-    sol = least_squares(lambda x: _fit_residuals(data, phen(x), skeleton, target), x0,
+    x0 = np.clip([(prior or ADULT_DEFAULT).get(k, ADULT_DEFAULT[k]) for k in free], lower, 1.0)
+    sol = least_squares(lambda x: _fit_residuals(data, phen(x), skeleton, target, prior, prior_weight), x0,
                         bounds=(lower, [1.0] * len(free)),
                         diff_step=1e-3, xtol=1e-6, ftol=1e-8)
     ph = {k: float(v) for k, v in phen(sol.x).items()}

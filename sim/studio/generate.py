@@ -4,14 +4,15 @@ One **shard** is one subject × sequence. :func:`run_shard` is a pure function o
 ``(cfg, shard)``: its randomness comes from ``np.random.SeedSequence([seed, subject, crc32(seq)])``
 and the subject's shape from ``SeedSequence([seed, subject])``, so a shard gives the same
 bytes wherever it runs (one process, a pool, a cluster engine). Per frame it streams
-``iter_playback -> ImuSimulator.step -> SilhouetteRenderer.render -> MatteNoiser.apply``
+``iter_playback -> ImuSimulator.step -> SilhouetteRenderer.render -> MatteNoiser.apply`` (with
+the mesh body, the default, :class:`totalcap.sim.studio.subject_body.MeshSilhouettes` renders)
 into the file writers (memory flat in the sequence length, apart from the motion itself).
 
 Layout written under ``OUT`` (see :mod:`totalcap.sim.formats.totalcapture` for the formats)::
 
     calibration.cal                      the rig as the studio "measured" it (perturbed by the
                                          matte model's calibration error; the true rig is in
-                                         the manifest)
+                                         the manifest); absent with a studio per shard (below)
     manifest.json                        config, versions, subjects, per-shard records, sha256
     S1/acting1/gt_skel_gbl_pos.txt       inches, Vicon Y up
     S1/acting1/gt_skel_gbl_ori.txt       Vicon frame, the real files' bone frames ('tc-solved'), x y z w
@@ -22,6 +23,9 @@ Layout written under ``OUT`` (see :mod:`totalcap.sim.formats.totalcapture` for t
                                          ZXY): *not* the real archives' "BlenderZXY_YmZ" convention
     S1/acting1/TC_S1_acting1_cam{k}_matte.mkv   FFV1 grey, foreground probability × 255
     S1/acting1/shard.json                this shard's record (merged into manifest.json)
+    S1/acting1/calibration.cal           with ``rig='random'`` or ``noise_scale``: this shard's own
+                                         studio (its rig and noise levels are in its record's
+                                         ``studio``), preferred by the readers over a root one
 
 A shard is written under ``S1/.tmp-acting1-<pid>/`` and renamed when complete, so a rerun
 skips finished shards (their ``shard.json`` carries the config hash) and an interrupted one
@@ -69,12 +73,15 @@ class GenerateConfig:
     """Everything that decides a generated dataset's bytes (saved in the manifest).
 
     Attributes:
-        motions: BVH files, folders of BVH files (searched recursively) and/or ``'procedural'``.
+        motions: BVH files, folders of BVH files (searched recursively) and/or ``'procedural'`` (the
+            library) and ``'procedural-extra'`` (crouch1, kneel1, jump1, turn1, overhead1, floorsit1, ...).
         out: output folder.
         subjects: number of subjects S1..SN. The first ones take the named shapes of
             :data:`totalcap.sim.studio.humanoid.SUBJECT_SHAPES` (without 'default'), the rest
             :func:`totalcap.sim.studio.humanoid.random_shape` seeded from ``(seed, subject)``.
-        rig: a ``calibration.cal`` for the cameras, None = :func:`totalcap.sim.studio.rig.default_rig`.
+        rig: a ``calibration.cal`` for the cameras, None = :func:`totalcap.sim.studio.rig.default_rig`,
+            ``'random'`` (:data:`RANDOM_RIG`) = a rig per shard, :func:`totalcap.sim.studio.rig.random_rig`
+            drawn from the shard's seed (6-12 cameras round typical studios).
         resolution: ``(width, height)`` of the mattes (the rig is scaled to it).
         imu_noise: key of :data:`totalcap.sim.studio.imu.IMU_PRESETS` ('none', 'xsens', 'harsh'), or an
             :class:`totalcap.sim.studio.imu.ImuErrorModel` (e.g. a scaled preset, for noise studies).
@@ -101,6 +108,26 @@ class GenerateConfig:
             under ``motion.meta.ground_contact``); procedural motions are drawn with their feet on
             the floor and are left as they are. In the manifest's config only when off, so that the
             config digest of a dataset made before the option existed is unchanged.
+        noise_scale: ``(lo, hi)``: per shard, the IMU and the matte error models (``imu_noise``,
+            ``matte_noise``) are scaled by two factors drawn independently and uniformly in
+            ``[lo, hi]`` from the shard's seed (:meth:`totalcap.sim.studio.imu.ImuErrorModel.scaled`,
+            :meth:`totalcap.sim.studio.render.MatteNoise.scaled`, the written calibration's error
+            included); None = the models as they are. In the manifest's config only when set.
+
+        body: the visible body that makes the mattes: ``'mesh'``, the subject's skinned Anny mesh
+            (:func:`totalcap.sim.studio.subject_body.subject_body`, rasterized by
+            :class:`totalcap.sim.studio.subject_body.MeshSilhouettes`; the manifest's
+            ``subjects.S{n}.body`` records it), or ``'capsules'``, the humanoid's capsule
+            mannequin (MuJoCo's segmentation render). In the manifest's config only when not
+            ``'capsules'``, so that the config digest of a dataset made before the option existed
+            (capsules) is unchanged and it resumes with ``body='capsules'``.
+        garments: dress each mesh subject in clothes and hair drawn from its seed
+            (:func:`totalcap.sim.studio.subject_body.subject_garment`, recorded under
+            ``subjects.S{n}.body.garment``); False draws the naked mesh. In the manifest's config
+            only when False with the mesh body.
+
+    With ``rig='random'`` or ``noise_scale`` every shard has its own studio (:func:`per_shard_studio`):
+    its calibration is written into its sequence folder and there is no root ``calibration.cal``.
     """
 
     motions: tuple[str, ...] = ("procedural",)
@@ -121,11 +148,22 @@ class GenerateConfig:
     first_subject: int = 1
     sequences: tuple[str, ...] | None = None
     ground_contact: bool = True
+    noise_scale: tuple[float, float] | None = None
+    body: str = "mesh"
+    garments: bool = True
 
     def to_json(self) -> dict:
         d = asdict(self)
+        if d["body"] == "capsules":
+            d.pop("body")
+        if d["garments"] or d.get("body") is None:
+            d.pop("garments")
         if d["ground_contact"]:
             d.pop("ground_contact")
+        if d["noise_scale"] is None:
+            d.pop("noise_scale")
+        else:
+            d["noise_scale"] = [float(x) for x in self.noise_scale]
         d["motions"] = list(self.motions)
         d["resolution"] = list(self.resolution)
         d["sequences"] = None if self.sequences is None else list(self.sequences)
@@ -182,6 +220,45 @@ def matte_model(cfg: GenerateConfig):
     return cfg.matte_noise
 
 
+RANDOM_RIG = "random"
+"""``GenerateConfig.rig`` (``--rig random``) for a rig per shard."""
+_RIG_STREAM, _NOISE_STREAM, _CALIB_STREAM = 0x7216, 0x9015, 0x0CA1
+
+
+def per_shard_studio(cfg: GenerateConfig) -> bool:
+    """Whether every shard of ``cfg`` has a studio of its own (a random rig, or sampled noise levels)."""
+    return cfg.rig == RANDOM_RIG or cfg.noise_scale is not None
+
+
+def _check_studio(cfg: GenerateConfig) -> None:
+    """UserError for a ``noise_scale`` that is not ``(lo, hi)`` with ``0 <= lo <= hi``, finite."""
+    ns = cfg.noise_scale
+    if ns is not None and not (len(ns) == 2 and all(np.isfinite(float(x)) for x in ns) and 0 <= ns[0] <= ns[1]):
+        raise UserError(f"--noise-scale {ns}: expected LO:HI with 0 <= LO <= HI (e.g. 0:4)")
+
+
+def _studio_seed(cfg: GenerateConfig, shard: Shard, stream: int) -> np.random.SeedSequence:
+    """The SeedSequence of one of a shard's studio draws (``stream``: its rig, its noise levels, its
+    written calibration), apart from the shard's IMU and matte streams, which stay as they are."""
+    return np.random.SeedSequence([int(cfg.seed), int(shard.subject_index), zlib.crc32(shard.seq.encode()), stream])
+
+
+def shard_noise_scales(cfg: GenerateConfig, shard: Shard) -> tuple[float, float]:
+    """``(imu, matte)``: the factors of a shard's error models, each uniform in ``cfg.noise_scale``
+    (drawn from the shard's seed); ``(1, 1)`` without ``noise_scale``."""
+    if cfg.noise_scale is None:
+        return 1.0, 1.0
+    lo, hi = (float(x) for x in cfg.noise_scale)
+    f = np.random.default_rng(_studio_seed(cfg, shard, _NOISE_STREAM)).uniform(lo, hi, 2)
+    return float(f[0]), float(f[1])
+
+
+def _shard_matte_model(cfg: GenerateConfig, shard: Shard):
+    """The matte error model of a shard: ``cfg``'s, scaled by the shard's matte factor."""
+    m = matte_model(cfg)
+    return m if cfg.noise_scale is None else m.scaled(shard_noise_scales(cfg, shard)[1])
+
+
 def subject_indices(cfg: GenerateConfig) -> range:
     """The 1-based subject numbers of ``cfg``."""
     return range(cfg.first_subject, cfg.first_subject + cfg.subjects)
@@ -196,24 +273,25 @@ def shard_seed(cfg: GenerateConfig, subject_index: int, seq: str | None = None) 
 
 
 def subject_shape(cfg: GenerateConfig, subject_index: int):
-    """The :class:`totalcap.sim.studio.humanoid.BodyShape` of subject ``S{subject_index}``."""
-    from totalcap.sim.studio.humanoid import SUBJECT_SHAPES, random_shape
+    """The :class:`totalcap.sim.studio.humanoid.BodyShape` of subject ``S{subject_index}``
+    (:func:`totalcap.sim.studio.subject_body.subject_shape`)."""
+    from totalcap.sim.studio.subject_body import subject_shape as shape
 
-    named = [s for n, s in SUBJECT_SHAPES.items() if n != "default"]
-    if subject_index <= len(named):
-        return replace(named[subject_index - 1], name=f"S{subject_index}_{named[subject_index - 1].name}")
-    rng = np.random.default_rng(shard_seed(cfg, subject_index).spawn(1)[0])
-    return random_shape(rng, name=f"S{subject_index}_random")
+    return shape(cfg, subject_index)
 
 
 def _library_seed(cfg: GenerateConfig, subject_index: int) -> int:
     return int(shard_seed(cfg, subject_index).generate_state(1)[0])
 
 
-def _procedural_names() -> list[str]:
-    """Names of the procedural library's sequences ('rom1'.., 'walking1'.., ...)."""
-    from totalcap.sim.studio.motions import GENERATORS
+def _procedural_names(group: str = "procedural") -> list[str]:
+    """Names of the procedural library's sequences ('rom1'.., 'walking1'.., ...); of the extra
+    motions ('crouch1', 'kneel1', ..., :data:`totalcap.sim.studio.motions.EXTRA_NAMES`) for
+    ``group='procedural-extra'``."""
+    from totalcap.sim.studio.motions import EXTRA_NAMES, GENERATORS
 
+    if group == "procedural-extra":
+        return list(EXTRA_NAMES)
     return [f"{kind}{k}" for kind in GENERATORS for k in (1, 2, 3)]
 
 
@@ -246,6 +324,13 @@ def _bvh_files(paths) -> list[Path]:
     return uniq
 
 
+def check_body(body: str) -> str:
+    """``body`` if it is 'mesh' or 'capsules', else UserError (:func:`totalcap.sim.studio.subject_body.check_body`)."""
+    from totalcap.sim.studio.subject_body import check_body as check
+
+    return check(body)
+
+
 def plan_shards(cfg: GenerateConfig) -> tuple[list[Shard], list[dict]]:
     """All shards of ``cfg`` (subjects in order, then sequences) and the motions skipped
     (``[{'source', 'error'}]``: BVH or AMC files that do not parse, with file and line, or whose
@@ -255,16 +340,21 @@ def plan_shards(cfg: GenerateConfig) -> tuple[list[Shard], list[dict]]:
 
     if cfg.subjects < 1 or cfg.first_subject < 1:
         raise UserError("--subjects and --first-subject must be at least 1")
+    _check_studio(cfg)
+    check_body(cfg.body)
     seqs: list[tuple[str, str, int]] = []   # (seq, source, frames)
     counts = {k: 0 for k in SEQUENCE_KINDS}
     skipped = []
-    bvh_inputs = [m for m in cfg.motions if m != "procedural"]
+    bvh_inputs = [m for m in cfg.motions if m not in ("procedural", "procedural-extra")]
     if "procedural" in cfg.motions:
         for name in _procedural_names():
             mk = re.match(r"([a-z]+)(\d+)$", name)
             if mk and mk[1] in counts:
                 counts[mk[1]] = max(counts[mk[1]], int(mk[2]))
             seqs.append((name, f"procedural:{name}", int(round(cfg.seconds * cfg.fps))))
+    if "procedural-extra" in cfg.motions:
+        n_frames = int(round(cfg.seconds * cfg.fps))
+        seqs += [(n, f"procedural:{n}", n_frames) for n in _procedural_names("procedural-extra")]
     for p in _bvh_files(bvh_inputs):
         try:
             b, _ = parse_motion_file(p)
@@ -301,19 +391,39 @@ def _sha256(path: Path) -> str:
     return file_sha256(path)
 
 
-def _rig(cfg: GenerateConfig):
-    from totalcap.sim.studio.rig import load_rig
+def _rig(cfg: GenerateConfig, shard: Shard | None = None):
+    """The true cameras: ``cfg.rig``'s, or with ``'random'`` the ``shard``'s own draw."""
+    from totalcap.sim.studio.rig import load_rig, random_rig
 
     w, h = cfg.resolution
+    if cfg.rig == RANDOM_RIG:
+        if shard is None:
+            raise ValueError("rig 'random' is drawn per shard: give the shard")
+        return random_rig(np.random.default_rng(_studio_seed(cfg, shard, _RIG_STREAM)), width=int(w), height=int(h))
     return load_rig(cfg.rig, int(w), int(h))
 
 
-def _written_rig(cfg: GenerateConfig, rig):
-    """The calibration written to ``calibration.cal``: one studio calibration per dataset."""
+def _written_rig(cfg: GenerateConfig, rig, shard: Shard | None = None):
+    """The calibration written to ``calibration.cal``: one studio calibration per dataset, or with
+    ``shard`` that shard's own (its matte model's calibration error, its own seed)."""
     from totalcap.sim.studio.render import MATTE_PRESETS, MatteNoiser
 
+    if shard is not None:
+        rng = np.random.default_rng(_studio_seed(cfg, shard, _CALIB_STREAM))
+        return MatteNoiser(_shard_matte_model(cfg, shard), rng, rig).perturbed_cameras()
     rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), 0x0CA1]))
     return MatteNoiser(matte_model(cfg), rng, rig).perturbed_cameras()
+
+
+def _studio_record(cfg: GenerateConfig, shard: Shard, rig) -> dict:
+    """A shard's own studio, for its record: the rig (``'random'``, a file or ``'default'``), its
+    true cameras as ``calibration.cal`` text, and the noise factors drawn."""
+    from totalcap.sim.formats.calibration import format_calibration
+
+    f_imu, f_matte = shard_noise_scales(cfg, shard)
+    return {"rig": cfg.rig or "default", "cameras": len(rig), "calibration_file": f"{shard.key}/{layout.CALIBRATION}",
+            "true_calibration_cal": format_calibration(rig),
+            "imu_noise_scale": float(round(f_imu, 12)), "matte_noise_scale": float(round(f_matte, 12))}
 
 
 def _load_motion(cfg: GenerateConfig, shard: Shard, skel):
@@ -386,6 +496,7 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
     from totalcap.sim.studio.imu import ImuSimulator
     from totalcap.sim.studio.playback import iter_playback
     from totalcap.sim.studio.render import MatteNoiser, SilhouetteRenderer
+    from totalcap.sim.studio.subject_body import subject_humanoid_overrides
 
     out = Path(cfg.out)
     final = out / shard.subject / shard.seq
@@ -399,15 +510,17 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
     renderer = None
     try:
         motion, rep = _load_motion(cfg, shard, skel)
-        rig = _rig(cfg)
-        hum = compile_humanoid(shape, cameras=rig)
+        rig = _rig(cfg, shard)
+        over = subject_humanoid_overrides(cfg, shard.subject_index, inertials=physics)
+        hum = compile_humanoid(shape, cameras=rig, **over)
         if physics:   # its own model (PhysicsPlayback changes the timestep); the renderer draws its data
             from totalcap.sim.studio.physics import PhysicsConfig, PhysicsPlayback
 
-            phys = PhysicsPlayback(compile_humanoid(shape, cameras=rig), motion, PhysicsConfig())
+            phys = PhysicsPlayback(compile_humanoid(shape, cameras=rig, **over), motion, PhysicsConfig())
         imu = ImuSimulator(hum, _shard_imu_model(cfg, shard), rng_imu, fps=cfg.fps)
-        renderer = SilhouetteRenderer(hum.model, rig, hum.body_geom_ids)
-        noiser = MatteNoiser(matte_model(cfg), rng_matte, rig)
+        renderer = (SilhouetteRenderer(hum.model, rig, hum.body_geom_ids) if cfg.body == "capsules" else
+                    _mesh_renderer(cfg, shard, hum, rig))
+        noiser = MatteNoiser(_shard_matte_model(cfg, shard), rng_matte, rig)
         names = shard_paths(shard.subject, shard.seq)
         body = np.array([hum.body_ids[j] for j in TC_JOINTS])
         T = motion.num_frames
@@ -433,8 +546,14 @@ def _run_shard(cfg: GenerateConfig, shard: Shard, progress=None, physics: bool =
         write_imu_calibration(tmp / names["calib_bone"], q_ib, sensors)
         write_bvh(tmp / names["bvh"], phys.simulated_motion() if physics else motion, up="y", unit_m=cv.INCH,
                   rotation_order="ZXY")   # physics: the simulated body, as the ground truth
+        if per_shard_studio(cfg):
+            from totalcap.sim.formats.calibration import write_calibration
+
+            write_calibration(tmp / layout.CALIBRATION, _written_rig(cfg, rig, shard))
         files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
         record = _shard_record(cfg, shard, motion, rep, imu, phys if physics else None, fallback, files)
+        if per_shard_studio(cfg):
+            record["studio"] = _studio_record(cfg, shard, rig)
         atomic_write_text(tmp / layout.SHARD_RECORD, json.dumps(record, indent=1, sort_keys=True) + "\n")
         if final.exists():
             shutil.rmtree(final)
@@ -488,6 +607,18 @@ class _MatteStage:
             raise self.error
 
 
+def _mesh_renderer(cfg: GenerateConfig, shard: Shard, hum, rig):
+    """The clean masks of the subject's mesh body (:class:`totalcap.sim.studio.subject_body.MeshSilhouettes`,
+    the renderer's interface), clothed by its garment layer (a fresh one per shard) unless
+    ``cfg.garments`` is off."""
+    from totalcap.sim.studio.garments import GarmentLayer
+    from totalcap.sim.studio.subject_body import MeshSilhouettes, subject_body, subject_garment
+
+    body = subject_body(cfg, shard.subject_index)
+    spec = subject_garment(cfg, shard.subject_index)
+    return MeshSilhouettes(hum, rig, body, None if spec is None else GarmentLayer(body, spec, cfg.fps))
+
+
 def _shard_imu_model(cfg: GenerateConfig, shard: Shard):
     """The IMU error model of a shard: ``cfg``'s, except that a mocap clip, which does not start
     with the T-pose a real calibration would use, calibrates against the true bone rotations of
@@ -496,6 +627,8 @@ def _shard_imu_model(cfg: GenerateConfig, shard: Shard):
     em = imu_model(cfg)
     if not shard.source.startswith("procedural:") and em.calib_pose == "tpose":
         em = replace(em, calib_pose="vicon")
+    if cfg.noise_scale is not None:
+        em = em.scaled(shard_noise_scales(cfg, shard)[0])
     return em
 
 
@@ -591,11 +724,15 @@ def _versions() -> dict:
 
 def _subject_record(cfg: GenerateConfig, i: int) -> dict:
     from totalcap.sim.studio.humanoid import default_imu_mounts
+    from totalcap.sim.studio.subject_body import subject_humanoid_overrides
 
     shape = subject_shape(cfg, i)
     skel = shape.skeleton()
     mounts = default_imu_mounts(shape, skel)
+    mounts.update(subject_humanoid_overrides(cfg, i, inertials=False).get("imu_mounts", {}))
+    body = {} if cfg.body == "capsules" else {"body": _jsonable(_body_record(cfg, i))}
     return {
+        **body,
         "shape": _jsonable(asdict(shape)),
         "bone_lengths_m": {n: float(round(v, 12)) for n, v in zip(skel.names, skel.bone_lengths())},
         "offsets_m": {n: _jsonable(o) for n, o in zip(skel.names, skel.offsets)},
@@ -604,17 +741,36 @@ def _subject_record(cfg: GenerateConfig, i: int) -> dict:
     }
 
 
-def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]) -> dict:
-    """Merge the finished shards' ``shard.json`` into ``OUT/manifest.json`` (atomic)."""
+def _calibration_record(cfg: GenerateConfig) -> dict:
+    """The manifest's ``calibration``: the root file and the true rig, or with a studio per shard
+    where each shard's is (and the fixed rig's true cameras when the rig is not random)."""
     from totalcap.sim.formats.calibration import format_calibration
 
+    if not per_shard_studio(cfg):
+        return {"file": layout.CALIBRATION, "true_calibration_cal": format_calibration(_rig(cfg)),
+                "written_with_error": cfg.matte_noise != "none"}
+    return {"file": None, "per_shard": f"S<n>/<seq>/{layout.CALIBRATION}; the true cameras and the noise factors "
+                                       "are in each shard's record under 'studio'",
+            "true_calibration_cal": None if cfg.rig == RANDOM_RIG else format_calibration(_rig(cfg)),
+            "written_with_error": cfg.matte_noise != "none"}
+
+
+def _body_record(cfg: GenerateConfig, i: int) -> dict:
+    """``subjects.S{i}.body`` of a mesh-body dataset (:func:`totalcap.sim.studio.subject_body.body_record`)."""
+    from totalcap.sim.studio.subject_body import body_record, subject_garment
+
+    return body_record(cfg, i, subject_garment(cfg, i))
+
+
+def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]) -> dict:
+    """Merge the finished shards' ``shard.json`` into ``OUT/manifest.json`` (atomic)."""
     out = Path(cfg.out)
     records = {}
     for s in shards:
         p = out / s.subject / s.seq / layout.SHARD_RECORD
         if p.is_file():
             records[s.key] = json.loads(p.read_text())
-    files = {layout.CALIBRATION: _sha256(out / layout.CALIBRATION)}
+    files = {} if per_shard_studio(cfg) else {layout.CALIBRATION: _sha256(out / layout.CALIBRATION)}
     for r in records.values():
         files.update(r["files"])
         files[f"{r['subject']}/{r['seq']}/{layout.SHARD_RECORD}"] = _sha256(out / r["subject"] / r["seq"] / layout.SHARD_RECORD)
@@ -639,9 +795,7 @@ def write_manifest(cfg: GenerateConfig, shards: list[Shard], skipped: list[dict]
             "mattes": "FFV1 grey 8 bit, foreground probability x 255, frame i = ground-truth line i",
             "bvh": "the played motion on the subject skeleton: inches, Y up, ZXY, root 6 channels",
         },
-        "calibration": {"file": layout.CALIBRATION,
-                        "true_calibration_cal": format_calibration(_rig(cfg)),
-                        "written_with_error": cfg.matte_noise != "none"},
+        "calibration": _calibration_record(cfg),
         "subjects": {f"S{i}": _subject_record(cfg, i) for i in subject_indices(cfg)},
         "planned": [s.key for s in shards],
         "shards": records,
@@ -698,12 +852,14 @@ def generate(cfg: GenerateConfig, progress: bool = True, workers: int = 1, log=N
     log = log or (lambda s: print(s, file=sys.stderr))
     out = Path(cfg.out)
     shards, skipped = plan_shards(cfg)       # bad motions and a bad rig fail here, before any output
-    written_rig = _written_rig(cfg, _rig(cfg))
+    rig = None if cfg.rig == RANDOM_RIG else _rig(cfg)
+    written_rig = None if per_shard_studio(cfg) else _written_rig(cfg, rig)
     out.mkdir(parents=True, exist_ok=True)
     for s in skipped:
         log(f"skipped motion: {s['error']}")
     _clean_stale(out)
-    write_calibration(out / layout.CALIBRATION, written_rig)
+    if written_rig is not None:
+        write_calibration(out / layout.CALIBRATION, written_rig)
     todo = [s for s in shards if not _done(cfg, s, log)]
     failed: list[dict] = []
     bar = None

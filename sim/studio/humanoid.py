@@ -419,7 +419,8 @@ def default_imu_mounts(shape: BodyShape | None = None, skeleton: Skeleton | None
 # Building
 # ---------------------------------------------------------------------------
 def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, imu_mounts: dict | None = None,
-                   floor: bool = True, *, skeleton: Skeleton | None = None) -> mujoco.MjSpec:
+                   floor: bool = True, *, skeleton: Skeleton | None = None,
+                   inertials: dict | None = None) -> mujoco.MjSpec:
     """Build the humanoid ``MjSpec`` (see the module docstring for the layout).
 
     Args:
@@ -430,9 +431,15 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
         floor: add the floor plane z = 0 (and a light).
         skeleton: the joint tree to build on (default ``shape.skeleton()``); it must
             have the 21 TotalCapture joints with their parents; end sites optional.
+        inertials: ``{joint: (mass kg, com (3,), fullinertia (6,) Ixx Iyy Izz Ixy Ixz Iyz about the
+            com)}`` in the body frames for all 21 bodies (e.g.
+            :func:`totalcap.sim.studio.body_physics.segment_inertials`): explicit body inertials
+            replace the geoms' (the geoms stay for contact, their masses no longer count).
+            Default: the de Leva masses on the geoms.
     """
     shape = shape or BodyShape()
     skel = skeleton or shape.skeleton()
+    _check_inertials(inertials, skel)
     geoms = _segment_geoms(shape, skel)
     masses = shape.segment_masses()
     mounts = default_imu_mounts(shape, skel)
@@ -459,6 +466,9 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
             continue
         parent_body = spec.worldbody if par < 0 else bodies[skel.names[par]]
         bodies[name] = b = _add_segment(spec, parent_body, skel, j, geoms[name], masses[name], shape.height)
+        if inertials:
+            mass, com, full = inertials[name]
+            b.explicitinertial, b.mass, b.ipos, b.fullinertia = True, float(mass), list(com), list(full)
         for sensor in sensor_of_bone.get(name, ()):
             m = mounts[sensor]
             b.add_site(name=f"imu_{sensor}", pos=list(m.pos), quat=list(m.quat), type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -475,6 +485,18 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
         spec.visual.global_.offwidth = max(640, max(int(c.width) for c in cameras))
         spec.visual.global_.offheight = max(480, max(int(c.height) for c in cameras))
     return spec
+
+
+def _check_inertials(inertials: dict | None, skel: Skeleton) -> None:
+    if not inertials:
+        return
+    want = {n for n in skel.names if n not in skel.end_sites}
+    if set(inertials) != want:
+        raise ValueError(f"inertials must cover exactly the bodies {sorted(want)}; "
+                         f"missing {sorted(want - set(inertials))}, unknown {sorted(set(inertials) - want)}")
+    for n, (mass, com, full) in inertials.items():
+        if not (mass > 0 and np.shape(com) == (3,) and np.shape(full) == (6,)):
+            raise ValueError(f"inertials[{n!r}]: expected (mass > 0, com (3,), fullinertia (6,))")
 
 
 def _new_spec(name: str) -> mujoco.MjSpec:
@@ -570,11 +592,12 @@ class Humanoid:
 
 
 def compile_humanoid(shape: BodyShape | None = None, cameras: list | None = None, imu_mounts: dict | None = None,
-                     floor: bool = True, *, skeleton: Skeleton | None = None) -> Humanoid:
+                     floor: bool = True, *, skeleton: Skeleton | None = None,
+                     inertials: dict | None = None) -> Humanoid:
     """Build (:func:`build_humanoid`) and compile the humanoid; see :class:`Humanoid`."""
     shape = shape or BodyShape()
     skel = skeleton or shape.skeleton()
-    spec = build_humanoid(shape, cameras, imu_mounts, floor, skeleton=skel)
+    spec = build_humanoid(shape, cameras, imu_mounts, floor, skeleton=skel, inertials=inertials)
     model = spec.compile()
     return _wrap(model, shape, skel, imu_mounts)
 

@@ -219,6 +219,32 @@ class ImuErrorModel:
         if not 0.0 <= lo <= hi:
             raise ValueError(f"time_offset_s must be 0 <= lo <= hi, got {self.time_offset_s}")
 
+    def scaled(self, factor: float) -> "ImuErrorModel":
+        """This model with every error magnitude (:data:`IMU_ERROR_FIELDS`: white noise, bias walk
+        and constant bias densities/stds, magnetic disturbance, orientation errors, mounting
+        misalignment, soft-tissue gain, packet loss, time-offset range) times ``factor`` (>= 0);
+        the packet-loss fraction is capped at :data:`MAX_PACKET_LOSS`. ``factor=0`` zeroes every
+        error the ``'none'`` preset zeroes, but keeps this model's calibration procedure."""
+        if not factor >= 0:
+            raise ValueError(f"IMU error scale must be >= 0, got {factor}")
+        vals = {}
+        for name in IMU_ERROR_FIELDS:
+            v = getattr(self, name)
+            vals[name] = tuple(float(x) * factor for x in v) if isinstance(v, tuple) else float(v) * factor
+        vals["packet_loss"] = min(vals["packet_loss"], MAX_PACKET_LOSS)
+        return replace(self, **vals)
+
+
+IMU_ERROR_FIELDS = ("acc_noise_ug", "acc_bias_rw_ug", "acc_bias_mps2", "gyro_noise_dps", "gyro_bias_rw_dps",
+                    "gyro_bias_dps", "mag_noise_mgauss", "mag_disturbance", "ori_tilt_deg", "ori_heading_deg",
+                    "ori_heading_drift_deg", "mount_misalign_deg", "soft_tissue_scale", "packet_loss",
+                    "time_offset_s")
+"""The :class:`ImuErrorModel` fields that are error magnitudes (what :meth:`ImuErrorModel.scaled`
+scales); the others (frames, field geometry, time constants, the fraction of a disturbance the
+fusion follows, burst length, the calibration procedure) describe the sensor and the studio."""
+MAX_PACKET_LOSS = 0.5
+"""The cap on a scaled model's packet-loss fraction."""
+
 
 def _harsh() -> ImuErrorModel:
     # about three times the 'xsens' values; a steel floor, no disturbance rejection, a lossy radio

@@ -66,7 +66,7 @@ def test_fit_recovers_the_added_noise_and_generate_accepts_it(dataset):
     print("acc", em["acc_noise_ug"], want_acc, "gyro", em["gyro_noise_dps"], want_gyro)
     assert em["acc_noise_ug"] == pytest.approx(want_acc, rel=0.05)
     assert em["gyro_noise_dps"] == pytest.approx(want_gyro, rel=0.11)
-    assert em["time_offset_s"] == [0.0, 0.0] and em["ori_tilt_deg"] < 1e-6
+    assert em["time_offset_s"] == pytest.approx([0.0, 0.0], abs=1e-6) and em["ori_tilt_deg"] < 1e-6
     out = base / "gen"
     assert main(["generate", "--motions", "procedural", "--subjects", "1", "--sequences", "walking1",
                  "--max-frames", "5", "--seconds", "2", "--resolution", "32x18", "--no-progress",

@@ -23,7 +23,8 @@ def download(tmp_path_factory):
     base = tmp_path_factory.mktemp("replay")
     src = base / "synthetic"
     generate(GenerateConfig(out=str(src), subjects=1, resolution=(64, 36), max_frames=120, seconds=4.0, seed=1,
-                            sequences=(SEQ[1],), matte_noise="none"), progress=False, log=lambda s: None)
+                            sequences=(SEQ[1],), matte_noise="none", body="capsules"),   # the replay's body
+             progress=False, log=lambda s: None)
     dl = base / "download"
     (dl / SEQ[0] / SEQ[1]).mkdir(parents=True)
     shutil.copy(src / "calibration.cal", dl / "calibration.cal")

@@ -76,11 +76,15 @@ def test_rest_joints_are_the_skeletons(bodies):
         sk = SUBJECT_SHAPES[name].skeleton()
         rest = sk.rest_positions()
         assert np.allclose(body.rest_joints, [rest[sk.index(n)] for n in TC_JOINTS])
-        # the mesh spans the skeleton: head top on its end site (measured 0), soles within
-        # 4 cm of the floor (measured 13-19 mm below: Anny's heel lies below the ankle plane)
+        # the mesh spans the skeleton: head top on its end site (measured 0), each foot's sole on
+        # the floor (measured 0.0 mm: the lowest vertex goes onto the plane; Anny's own heel lies
+        # 13-19 mm below it) and nothing else below the ankles
         z = body.rest_vertices[:, 2]
         assert abs(z.max() - rest[sk.index("Head_End"), 2]) < 0.04, name
-        assert abs(z.min()) < 0.04, name
+        for side in ("Left", "Right"):
+            foot = body.skin_weights[:, [TC_JOINTS.index(f"{side}Foot"), TC_JOINTS.index(f"{side}Leg")]].sum(1) > 0.5
+            assert abs(z[foot].min()) < 0.003, (name, side, z[foot].min())
+        assert z.min() > -0.003, name
 
 
 def test_joint_rings_follow_the_joints(bodies):

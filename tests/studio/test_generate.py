@@ -83,7 +83,9 @@ def test_mattes_cover_the_projected_joints(clean_dataset):
         px = np.round(uv).astype(int)
         ok = (px[..., 0] >= 1) & (px[..., 0] < cam.width - 1) & (px[..., 1] >= 1) & (px[..., 1] < cam.height - 1)
         t, j = np.nonzero(ok)
-        vals = s.mattes[t, c, px[t, j, 1], px[t, j, 0]]
+        # the pixel or a neighbour: the mesh body's lumbar spine lies 2.5 cm inside the back skin
+        # (Anny's), less than a pixel at this resolution (measured: 1 of 576 one pixel off)
+        vals = np.max([s.mattes[t, c, px[t, j, 1] + dv, px[t, j, 0] + du] for du in (-1, 0, 1) for dv in (-1, 0, 1)], 0)
         assert np.all(vals == 255), f"{cam.name}: trunk joints projected onto background"
         hits += len(vals)
         # and the matte is mostly background far from the body
