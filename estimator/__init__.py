@@ -39,8 +39,8 @@ _EXPORTS = {
     # training
     "TrainingConfig": "train", "load_config": "train",
 }
-_SUBMODULES = ("capture", "contact", "evaluate", "fidelity", "fusion", "inertial", "metrics", "model", "pvh", "streaming",
-               "temporal", "train", "volumetric")
+_SUBMODULES = ("capture", "contact", "evaluate", "fidelity", "fusion", "imu_root", "inertial", "metrics", "model", "pvh",
+               "streaming", "temporal", "train", "volumetric")
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS, _SUBMODULES)
 __all__ = ["__version__", *__all__]

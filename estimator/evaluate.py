@@ -2,8 +2,11 @@
 
 MPJPE in mm, absolute, no alignment, over the 21 Vicon joints (``mpjpe_mm``), the
 16-joint subset (``mpjpe16_mm``) and root-relative (``mpjpe_rel_mm``); per sequence
-and the frame-weighted mean. Rows a dataset cannot give (no mattes, no IMU files)
-are ``null`` in the JSON and "n/a" in the table, never a crash.
+and the frame-weighted mean. Every row is averaged over the same frames (per sequence,
+those where the ground truth exists and every row available there has an estimate); each
+row's ``coverage`` and, for the rows fed by the IMUs, the frames where they ran on the IMUs
+alone (``fallback``) are reported beside it (:func:`summarize`). Rows a dataset cannot give
+(no mattes, no IMU files) are ``null`` in the JSON and "n/a" in the table, never a crash.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import numpy as np
 from totalcap.sim.core.errors import UserError
 from totalcap.sim.core.topology import TC_JOINTS, TC_JOINTS16, TEST_SEQUENCES
 
-from totalcap.estimator.metrics import ROWS, format_table, joint_errors
+from totalcap.estimator.metrics import ROWS, format_table, joint_errors, table_rows
 from totalcap.estimator.model import SequenceOutput, TotalCaptureModel, run_sequence, run_with_fallback, save_json
 
 METRICS = {"mpjpe_mm": (TC_JOINTS, False), "mpjpe16_mm": (TC_JOINTS16, False), "mpjpe_rel_mm": (TC_JOINTS, True)}
@@ -61,37 +64,115 @@ def parse_cameras(spec: str | None, available: list[str]) -> list[str] | None:
     return names
 
 
+IMU_ROWS = ("imu", "imu_tsp", "fused_mean", "fused_dl")
+"""The rows that rest on the inertial branch's calibration (and take the IMUs' root without vision)."""
+FUSED_ROWS = ("fused_mean", "fused_dl")
+VISUAL_ROWS = ("pvh", "pvh_tsp")
+"""The rows of the visual branch alone; every other row (an optional one too) is fed by the IMUs."""
+
+
+def frame_masks(o: SequenceOutput) -> dict:
+    """The frames of one sequence each figure of :func:`summarize` is taken over, ``(T,)`` bool each
+    (T the ground truth's frames): ``gt`` (the ground truth is finite), ``own[row]`` (that row has
+    its own estimate there too), ``fair`` (``gt`` and every row available on the sequence has an
+    estimate; a row without any estimate on the sequence counts as unavailable there),
+    ``imu_alone`` (the visual branch had no trustworthy estimate and the IMUs had one: the IMU rows'
+    root and the fused rows come from the IMUs alone) and ``vision_alone`` (the converse)."""
+    gt = np.asarray(o.gt, float)
+    T = len(gt)
+    gt_ok = np.isfinite(gt).all(axis=(1, 2))
+    own = {}
+    for row in dict.fromkeys([*ROWS, *o.rows]):            # an optional row of the model too
+        pred = o.rows.get(row)
+        if pred is None:
+            continue
+        n = min(len(pred), T)
+        f = np.zeros(T, bool)
+        f[:n] = np.isfinite(np.asarray(pred[:n], float)).all(axis=(1, 2))
+        own[row] = f & gt_ok
+    fair = gt_ok.copy()
+    for f in own.values():
+        if f.any():
+            fair &= f
+
+    def flag(x):
+        out = np.ones(T, bool)
+        if x is not None:
+            n = min(len(x), T)
+            out[:n] = np.asarray(x[:n], bool)
+        return out
+
+    vis = flag(o.vis_ok) if o.vis_ok is not None else None
+    imu = flag(o.imu_ok) if o.imu_ok is not None else None
+    both = vis is not None and imu is not None
+    return {"gt": gt_ok, "own": own, "fair": fair, "imu_alone": (~vis & imu) if both else np.zeros(T, bool),
+            "vision_alone": (vis & ~imu) if both else np.zeros(T, bool)}
+
+
+def _mean_over(errs: dict, masks: dict, which) -> dict:
+    """``{"frames", "mean", "per_sequence"}`` of the per-frame errors ``errs[key] (T,)`` mm over the
+    frames ``which(masks[key])`` (a sequence without such frames: left out of per_sequence)."""
+    per, s, n = {}, 0.0, 0
+    for key, e in errs.items():
+        m = which(masks[key])
+        if m.any():
+            per[key] = float(e[m].mean())
+            s += float(e[m].sum())
+            n += int(m.sum())
+    return {"frames": n, "mean": s / n if n else None, "per_sequence": per}
+
+
 def summarize(outputs: list[SequenceOutput]) -> dict:
-    """The JSON document of :mod:`totalcap.estimator.evaluate` from per-sequence outputs."""
+    """The JSON document of :mod:`totalcap.estimator.evaluate` from per-sequence outputs.
+
+    Every row is averaged over the same frames (:func:`frame_masks` ``fair``): ``mean`` (frame-
+    weighted), ``per_sequence`` and ``frames``. Beside them, per row: ``coverage`` (``overall`` and
+    ``per_sequence``: the share of the ground-truth frames where the row had its own estimate),
+    ``own`` (``mean``, ``frames`` over those frames), and for the rows fed by the IMUs ``fallback``
+    (``frames``, ``mean``, ``per_sequence`` over the frames without a trustworthy visual estimate, where
+    their root, and the fused rows, come from the IMUs alone); the fused rows also get
+    ``fallback_vision`` (the frames on vision alone, every IMU sample lost)."""
     doc: dict = {}
-    total_frames = 0
+    masks = {o.key: frame_masks(o) for o in outputs if o.gt is not None}
     for mkey, (joints, rel) in METRICS.items():
         jidx = [TC_JOINTS.index(j) for j in joints]
         table = {}
-        for row in ROWS:
-            per, s, n = {}, 0.0, 0
-            available = False
+        for row in table_rows(r for o in outputs for r, v in o.rows.items() if v is not None):
+            errs = {}
             for o in outputs:
                 pred = o.rows.get(row)
                 if pred is None or o.gt is None:
                     continue
-                available = True
                 T = min(len(pred), len(o.gt))
-                e = joint_errors(pred[:T], o.gt[:T], root_relative=rel)[:, jidx] * 1000.0
-                ok = np.isfinite(e).all(axis=1) & np.isfinite(o.gt[:T]).all(axis=(1, 2))
-                per[o.key] = float(e[ok].mean()) if ok.any() else None
-                s += float(e[ok].sum()) / len(jidx)
-                n += int(ok.sum())
-            table[row] = {"mean": s / n if n else None, "per_sequence": per, "frames": n} if available else None
+                e = np.full(len(o.gt), np.nan)
+                e[:T] = (joint_errors(pred[:T], o.gt[:T], root_relative=rel)[:, jidx] * 1000.0).mean(1)
+                errs[o.key] = e
+            table[row] = _row_summary(row, errs, masks) if errs else None
         doc[mkey] = table
-    for o in outputs:
-        if o.gt is not None:
-            total_frames += len(o.gt)
-    doc["frames"] = total_frames
+    doc["frames"] = int(sum(len(o.gt) for o in outputs if o.gt is not None))
+    doc["fair_frames"] = int(sum(int(m["fair"].sum()) for m in masks.values()))
     doc["joints"] = list(TC_JOINTS)
     doc["joints16"] = list(TC_JOINTS16)
     doc["sequences"] = {o.key: o.info for o in outputs}
     return doc
+
+
+def _row_summary(row: str, errs: dict, masks: dict) -> dict:
+    """One row's entry of :func:`summarize` from its per-frame errors ``errs[key] (T,)`` mm."""
+    fair = _mean_over(errs, masks, lambda m: m["fair"] & m["own"][row])     # a row without any estimate: none
+    per = {k: fair["per_sequence"].get(k) for k in errs}
+    own = _mean_over(errs, masks, lambda m: m["own"][row])
+    cov = {k: (float(masks[k]["own"][row].sum() / masks[k]["gt"].sum()) if masks[k]["gt"].any() else None)
+           for k in errs}
+    n_gt = sum(int(masks[k]["gt"].sum()) for k in errs)
+    out = {"mean": fair["mean"], "per_sequence": per, "frames": fair["frames"],
+           "coverage": {"overall": own["frames"] / n_gt if n_gt else None, "per_sequence": cov},
+           "own": {"mean": own["mean"], "frames": own["frames"]}}
+    if row not in VISUAL_ROWS:
+        out["fallback"] = _mean_over(errs, masks, lambda m: m["own"][row] & m["imu_alone"])
+    if row in FUSED_ROWS:
+        out["fallback_vision"] = _mean_over(errs, masks, lambda m: m["own"][row] & m["vision_alone"])
+    return out
 
 
 def _configured(model, calibration: str | None, floor_contact: bool | None, views: int | None, log):
@@ -194,10 +275,6 @@ def _modalities(roots) -> dict:
     return out
 
 
-IMU_ROWS = ("imu", "imu_tsp", "fused_mean", "fused_dl")
-"""The rows that rest on the inertial branch's calibration."""
-
-
 def _flag_heading(out: SequenceOutput, log) -> None:
     """Flag the inertial rows of a sequence whose IMU heading nothing observed (``info['flags']``)."""
     imu = out.info.get("imu") or {}
@@ -220,9 +297,35 @@ def print_report(doc: dict, out=print) -> None:
     out("MPJPE (mm), 21 joints, root-relative:")
     out(format_table(doc["mpjpe_rel_mm"]))
     out(f"\n{doc['frames']} frames; the 16-joint subset is in the JSON (mpjpe16_mm).")
+    for line in _coverage_lines(doc):
+        out(line)
     flagged = {k: sorted(v["flags"]) for k, v in doc.get("sequences", {}).items() if v.get("flags")}
     for k, rows in flagged.items():
         out(f"flagged: {k}: {', '.join(rows)} (the IMU heading was not observable: assumed)")
 
 
-__all__ = ["evaluate", "summarize", "print_report", "select_sequences", "parse_cameras", "save_json"]
+def _coverage_lines(doc: dict) -> list[str]:
+    """The report's coverage and fallback lines (absolute MPJPE, 21 joints)."""
+    from totalcap.estimator.metrics import ROW_TITLES
+
+    table = doc.get("mpjpe_mm") or {}
+    rows = [(r, v) for r, v in table.items() if v and "coverage" in v]
+    if not rows:
+        return []
+    fair = doc.get("fair_frames", rows[0][1]["frames"])
+    cov = ", ".join(f"{ROW_TITLES.get(r, r)} {100 * v['coverage']['overall']:.0f} %" for r, v in rows
+                    if v["coverage"]["overall"] is not None)
+    lines = [f"every row over the same {fair} frames; coverage (frames with the row's own estimate): {cov}"]
+    fb = [(r, v["fallback"]) for r, v in rows if v.get("fallback") and v["fallback"]["frames"]]
+    if fb:
+        n = max(f["frames"] for _, f in fb)
+        lines.append(f"without vision (IMUs alone, {n} frames), absolute: "
+                     + ", ".join(f"{ROW_TITLES.get(r, r)} {f['mean']:.1f}" for r, f in fb) + " mm")
+    fv = [(r, v["fallback_vision"]) for r, v in rows if v.get("fallback_vision") and v["fallback_vision"]["frames"]]
+    if fv:
+        lines.append(f"without IMUs (vision alone, {max(f['frames'] for _, f in fv)} frames), absolute: "
+                     + ", ".join(f"{ROW_TITLES.get(r, r)} {f['mean']:.1f}" for r, f in fv) + " mm")
+    return lines
+
+
+__all__ = ["evaluate", "summarize", "frame_masks", "print_report", "select_sequences", "parse_cameras", "save_json"]

@@ -67,6 +67,12 @@ Every other bone without a sensor (shoulders, hands, end sites, and a sensored
 bone whose sensor is absent) takes its parent's rotation (local = identity).
 A root without a sensor takes the first available of :data:`ROOT_FALLBACK`
 (the sternum: a straight spine), else the identity.
+
+With a learned bones model (``bones=``, :mod:`totalcap.estimator.bone_model`, the optional
+``bones`` component of a :class:`~totalcap.estimator.model.TotalCaptureModel`) the bones
+without a sensor take its correction of these rules, from all 13 sensored bones; the rules
+stay the fallback (a sensor absent for the whole sequence, a frame without input) and the
+baseline (``joints_rules``).
 """
 from __future__ import annotations
 
@@ -209,17 +215,36 @@ def _chain_table(skel: Skeleton) -> dict[int, tuple[int, int, float]]:
     return out
 
 
-def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton) -> np.ndarray:
+def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton, bones=None) -> np.ndarray:
     """Global rotations ``(T, J, 4)`` (w x y z, internal frame, rest = I) for every skeleton joint.
 
     ``bone_quat`` maps bone (joint) names to ``(T, 4)`` global rotations of the bones that have
     a usable sensor; every other joint follows the module's rule (see the module docstring).
+    ``bones``: a learned model of the bones without a sensor
+    (:class:`totalcap.estimator.bone_model.BoneModel`): when every one of its input bones has a
+    sensor and the skeleton has its output bones, those take the model's answer (the rules'
+    rotations corrected, in the frames whose inputs are finite) and the joints below them that
+    follow a parent follow these; otherwise, and without ``bones``, the rules alone.
     """
     if not bone_quat:
         raise ValueError("no bone has a sensor")
     T = next(iter(bone_quat.values())).shape[0]
-    J = skeleton.num_joints
     known = {skeleton.index(b): np.asarray(q, float) for b, q in bone_quat.items()}
+    G = _rule_rotations(known, skeleton, T)
+    if bones is None:
+        return G
+    cfg = bones.cfg
+    if not set(cfg.sensor_bones) <= set(bone_quat) or not set(cfg.free_bones) <= set(skeleton.names):
+        return G
+    free = [skeleton.index(b) for b in cfg.free_bones]
+    learned = bones.refine(np.stack([known[skeleton.index(b)] for b in cfg.sensor_bones], 1), G[:, free])
+    known.update({j: learned[:, k] for k, j in enumerate(free) if j not in known})
+    return _rule_rotations(known, skeleton, T)
+
+
+def _rule_rotations(known: dict[int, np.ndarray], skeleton: Skeleton, T: int) -> np.ndarray:
+    """:func:`global_rotations` by the rules: ``known`` joint index -> ``(T, 4)`` given rotations."""
+    J = skeleton.num_joints
     chains = _chain_table(skeleton)
     G = np.empty((T, J, 4))
     for j, p in enumerate(skeleton.parents):
@@ -238,7 +263,7 @@ def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton) -> np
 
 def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
                sensors: tuple[str, ...] = TC_SENSORS, sensor_bone: dict[str, str] = SENSOR_BONE,
-               offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               offsets: np.ndarray | None = None, bones=None) -> tuple[np.ndarray, np.ndarray]:
     """Joint positions from bone orientations by the project's forward kinematics.
 
     Args:
@@ -248,6 +273,7 @@ def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
         skeleton: the subject's joint tree (offsets in metres in the parent's bone frame).
         root_pos: ``(T, 3)`` root (Hips) world position, metres, Z up.
         offsets: optional ``(J, 3)`` override of ``skeleton.offsets``.
+        bones: optional learned model of the bones without a sensor (:func:`global_rotations`).
 
     Returns:
         ``positions (T, J, 3)`` metres and ``global_quat (T, J, 4)`` w x y z for every joint of
@@ -261,13 +287,13 @@ def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
         if arr.ndim != 3 or arr.shape[1:] != (len(sensors), 4):
             raise ValueError(f"bone quaternions must be (T, {len(sensors)}, 4), got {arr.shape}")
         items = ((s, arr[:, i]) for i, s in enumerate(sensors))
-    bones = {}
+    known = {}
     for s, q in items:
         q = np.asarray(q, float)
         if not np.isfinite(q).all(-1).any():               # absent for the whole sequence
             continue
-        bones[sensor_bone[s]] = q
-    G = global_rotations(bones, skeleton)
+        known[sensor_bone[s]] = q
+    G = global_rotations(known, skeleton, bones)
     local = local_from_global(skeleton, G)
     return forward_kinematics(skeleton, np.asarray(root_pos, float), local, offsets)
 
@@ -857,11 +883,14 @@ class InertialEstimator:
             parent's bone frame, world-aligned at rest for the default skeletons).
         q_ref, q_ib: ``(S, 4)`` w x y z calibration in the internal convention
             (:func:`bone_rotations`).
+        bones: optional learned model of the bones without a sensor
+            (:class:`totalcap.estimator.bone_model.BoneModel`; None: the rules).
     """
 
     def __init__(self, skeleton: Skeleton, q_ref: np.ndarray, q_ib: np.ndarray,
-                 sensors: tuple[str, ...] = TC_SENSORS):
+                 sensors: tuple[str, ...] = TC_SENSORS, bones=None):
         self.skeleton = skeleton
+        self.bones = bones
         self.q_ref = np.asarray(q_ref, float)
         self.q_ib = np.asarray(q_ib, float)
         self.sensors = tuple(sensors)
@@ -869,15 +898,19 @@ class InertialEstimator:
 
     def solve(self, imu_quat: np.ndarray, root_pos: np.ndarray, valid: np.ndarray | None = None) -> dict:
         """Everything: ``joints (T, 21, 3)`` (TC_JOINTS order), ``bone_quat (T, 21, 4)`` internal
-        frame, ``lost (T, S)`` filled samples, ``missing`` sensors (a warning is issued for each)."""
+        frame, ``lost (T, S)`` filled samples, ``missing`` sensors (a warning is issued for each);
+        with a bones model also ``joints_rules (T, 21, 3)``, the joints with the rule bones."""
         q, lost = fill_gaps(imu_quat, valid)
         missing = [s for i, s in enumerate(self.sensors) if lost[:, i].all()]
         for s in missing:
             warnings.warn(f"IMU sensor {s!r} has no valid sample in this sequence: bone {SENSOR_BONE[s]!r} "
                           "follows the rule for bones without a sensor", stacklevel=2)
-        bones = bone_rotations(q, self.q_ref, self.q_ib)
-        pos, gq = solve_pose(bones, self.skeleton, root_pos, self.sensors)
-        return dict(joints=pos[:, self._tc_idx], bone_quat=gq[:, self._tc_idx], lost=lost, missing=missing)
+        bq = bone_rotations(q, self.q_ref, self.q_ib)
+        pos, gq = solve_pose(bq, self.skeleton, root_pos, self.sensors, bones=self.bones)
+        out = dict(joints=pos[:, self._tc_idx], bone_quat=gq[:, self._tc_idx], lost=lost, missing=missing)
+        if self.bones is not None:
+            out["joints_rules"] = solve_pose(bq, self.skeleton, root_pos, self.sensors)[0][:, self._tc_idx]
+        return out
 
     def estimate(self, imu_quat: np.ndarray, root_pos: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         """Joint positions ``(T, 21, 3)`` metres, Z up, TC_JOINTS order.
@@ -904,6 +937,8 @@ class InertialResult:
         errors: when the sequence has ground truth: ``mpjpe_abs_mm``, ``mpjpe_rel_mm`` (root
             subtracted from both) and ``per_joint_rel_mm {joint: mm}``.
         skeleton: the subject's skeleton the joints were solved with.
+        joints_rules: with a bones model, ``(T, 21, 3)`` the joints with the rule bones (the
+            baseline); else None.
     """
 
     joints: np.ndarray
@@ -917,6 +952,7 @@ class InertialResult:
     info: dict = field(default_factory=dict)
     errors: dict | None = None
     skeleton: Skeleton | None = None
+    joints_rules: np.ndarray | None = None
 
 
 def joint_errors(pred: np.ndarray, gt: np.ndarray, root: str = "Hips") -> dict:
@@ -1036,7 +1072,7 @@ def _root_trajectory(root, gt_pos, T: int, info: dict) -> np.ndarray:
 def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str = "tpose",
                       calib_seconds: float = 1.0, bone_lengths: str = "auto", height: float = 1.75,
                       heading: float | None = None, facing: float = 0.0, skeleton: Skeleton | None = None,
-                      drop_repeats: bool = False) -> InertialResult:
+                      drop_repeats: bool = False, bones=None) -> InertialResult:
     """Run the inertial branch on a dataset :class:`Sequence` (synthetic or real, same code).
 
     Args:
@@ -1057,6 +1093,9 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
         drop_repeats: treat a sample repeating the previous one exactly (quaternion and acc) as
             lost: for real streams that hold lost packets without flagging them (off by default:
             noise-free simulated data repeat exactly while a bone is still).
+        bones: optional learned model of the bones without a sensor
+            (:class:`totalcap.estimator.bone_model.BoneModel`): ``joints`` use it and
+            ``joints_rules`` holds the rules' answer; None: the rules.
 
     Returns:
         :class:`InertialResult`, with ``errors`` when the sequence has ground-truth positions.
@@ -1079,12 +1118,14 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
         skel, info["bone_lengths"] = _subject_skeleton(seq, calib, bone_lengths, height)
     root_pos = _root_trajectory(root, gt_pos, T, info)
 
-    est = InertialEstimator(skel, q_ref, q_ib)
+    est = InertialEstimator(skel, q_ref, q_ib, bones=bones)
     out = est.solve(filled, root_pos, valid=~lost)
     info["lost_fraction"] = float(lost.mean())
+    if bones is not None:
+        info["bones"] = "learned (the bones model), the rules where it cannot run"
     errors = None
     if gt_pos is not None:
         errors = joint_errors(out["joints"], np.asarray(gt_pos, float)[:T])
     return InertialResult(joints=out["joints"], bone_quat=out["bone_quat"], root_pos=root_pos, lost=lost,
                           missing=out["missing"], q_ref=q_ref, q_ib=q_ib, calib_residual_deg=residual,
-                          info=info, errors=errors, skeleton=skel)
+                          info=info, errors=errors, skeleton=skel, joints_rules=out.get("joints_rules"))

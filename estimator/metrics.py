@@ -12,8 +12,22 @@ import numpy as np
 from totalcap.sim.core.topology import SEEN_SUBJECTS, SEQUENCE_TYPE_SHORT, TC_JOINTS, TC_JOINTS16
 
 ROWS = ("pvh", "pvh_tsp", "imu", "imu_tsp", "fused_mean", "fused_dl")
+OPTIONAL_ROWS = {"imu_rules": "imu"}
+"""Rows a model gives only with the component they are the baseline of -> the row they follow in a
+table: ``imu_rules``, Solved IMU with the rule bones, beside a learned bones model."""
 ROW_TITLES = {"pvh": "3D PVH", "pvh_tsp": "3D PVH-TSP", "imu": "Solved IMU", "imu_tsp": "Solved IMU-TSP",
-              "fused_mean": "Fused-Mean", "fused_dl": "Fused-DL"}
+              "fused_mean": "Fused-Mean", "fused_dl": "Fused-DL", "imu_rules": "Solved IMU (rule bones)"}
+
+
+def table_rows(available) -> tuple[str, ...]:
+    """:data:`ROWS` and, each after the row it follows, the :data:`OPTIONAL_ROWS` among ``available``
+    (row names): without them, exactly ROWS."""
+    have = set(available)
+    out: list[str] = []
+    for r in ROWS:
+        out.append(r)
+        out += [o for o, after in OPTIONAL_ROWS.items() if after == r and o in have]
+    return tuple(out)
 
 
 def joint_errors(pred: np.ndarray, gt: np.ndarray, root_relative: bool = False) -> np.ndarray:
@@ -49,12 +63,15 @@ def column_of(key: str) -> tuple[str, str]:
     return short, ("seen" if subj.upper() in SEEN_SUBJECTS else "unseen")
 
 
-def format_table(results: dict, rows=ROWS) -> str:
+def format_table(results: dict, rows=None) -> str:
     """The paper's table: rows = methods, columns = (sequence type × seen/unseen) and the mean, mm.
+
+    ``rows`` default: :func:`table_rows` of the rows in ``results``.
 
     ``results[row]["per_sequence"]`` maps ``"S1/walking2"`` to mm (None = unavailable);
     ``results[row]["mean"]`` is the frame-weighted mean. Unavailable rows print n/a.
     """
+    rows = table_rows(results) if rows is None else rows
     cols: list[tuple[str, str]] = []
     for r in rows:
         for key in (results.get(r) or {}).get("per_sequence", {}):
@@ -80,4 +97,4 @@ def format_table(results: dict, rows=ROWS) -> str:
     return "\n".join([fmt(head), sep] + [fmt(c) for c in lines])
 
 
-__all__ = ["ROWS", "ROW_TITLES", "joint_errors", "mpjpe_mm", "format_table", "column_of", "TC_JOINTS16"]
+__all__ = ["ROWS", "OPTIONAL_ROWS", "ROW_TITLES", "table_rows", "joint_errors", "mpjpe_mm", "format_table", "column_of", "TC_JOINTS16"]

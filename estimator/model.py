@@ -2,7 +2,8 @@
 
 :class:`TotalCaptureModel` bundles the 3D CNN (visual branch), the two TSP LSTMs and
 the fusion layer with the configuration they were trained with; the inertial
-branch (calibration + forward kinematics) has no learned weights.
+branch (calibration + forward kinematics) learns only the optional ``bones`` component
+(:mod:`totalcap.estimator.bone_model`: the bones without a sensor; without it, fixed rules).
 
 :func:`run_sequence` gives every row of the paper's table for one dataset
 :class:`~totalcap.sim.formats.totalcapture.Sequence` (synthetic or real, the same code):
@@ -10,14 +11,19 @@ branch (calibration + forward kinematics) has no learned weights.
 * ``pvh``: mattes -> subject-centred PVH -> CNN (averaged over ``EstimatorConfig.cnn_views``
   symmetric views of the volume) -> 21 joints (world, metres, Z up);
 * ``imu``: calibrated IMU orientations -> FK with the subject's bone lengths, placed
-  at the visual branch's root (the IMUs give no position);
+  at the visual branch's root (the IMUs give no position); where the visual branch has no
+  trustworthy estimate (no hull, or the body mostly out of the views) the root comes from the
+  IMUs (foot contact plus an optional learned root velocity, :mod:`totalcap.estimator.imu_root`)
+  and is blended back onto the visual root when the cameras see the subject again
+  (``info["imu_only_frames"]``: count and ranges);
+* ``imu_rules``, only with a ``bones`` component: the ``imu`` row with the rule bones (the baseline);
 * ``pvh_tsp``, ``imu_tsp``: each refined by its causal LSTM;
 * ``fused_mean``, ``fused_dl``: the two TSP outputs fused; Fused-DL then put on the floor
   where a foot is down (:mod:`totalcap.estimator.contact`, ``EstimatorConfig.floor_contact``).
 
-A modality the sequence lacks is None; frames where a modality is unusable (no hull,
-every IMU sample lost) are NaN in that row and flagged, and the fused rows fall back
-to the other modality there.
+A modality the sequence lacks is None; frames where a modality is unusable (no hull, the
+body mostly out of the views, every IMU sample lost) are NaN in that row and flagged, and
+the fused rows fall back to the other modality there.
 """
 from __future__ import annotations
 
@@ -32,7 +38,9 @@ import torch
 from totalcap.sim.core.errors import ModalityUnavailable, UserError, atomic_path
 from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
 
+from totalcap.estimator.bone_model import BoneModel
 from totalcap.estimator.fusion import FusionConfig, FusionLayer, apply_fusion, fuse_mean
+from totalcap.estimator.imu_root import RootVelocityConfig, RootVelocityNet
 from totalcap.estimator.temporal import TSP, TSPConfig, apply_tsp
 from totalcap.estimator.volumetric import VolumetricPoseNet
 
@@ -55,6 +63,16 @@ class EstimatorConfig:
         floor_z: the floor's height in the world (the generator and TotalCapture's Vicon frame: 0).
         cnn_views: symmetric views of each PVH volume the CNN's answers are averaged over
             (:class:`totalcap.estimator.volumetric.SymmetricViews`: 1, 2, 4 or 8).
+        imu_root: the IMU skeleton's root where the visual branch has no trustworthy estimate
+            (:mod:`totalcap.estimator.imu_root`): ``'auto'`` foot contact plus the model's learned
+            root velocity (contact alone without one), ``'contact'`` foot contact alone,
+            ``'hold'`` the last visual root held.
+        root_blend_s: seconds over which the IMU root is blended back onto the visual root.
+        root_close: spread that correction over the frames without vision instead (not causal:
+            :func:`totalcap.estimator.imu_root.root_trajectory` ``close``).
+        view_margin: a visual estimate counts only where its root and half of its joints, and
+            the points this many metres beside them, are seen by ``min_views`` cameras
+            (:func:`totalcap.estimator.imu_root.visual_trust`); None: wherever there is a hull.
     """
 
     grid_n: int = 30
@@ -66,6 +84,10 @@ class EstimatorConfig:
     floor_contact: bool = True
     floor_z: float = 0.0
     cnn_views: int = 1
+    imu_root: str = "auto"
+    root_blend_s: float = 0.5
+    root_close: bool = False
+    view_margin: float | None = 0.1
 
 
 @dataclass
@@ -76,6 +98,8 @@ class TotalCaptureModel:
     fusion: FusionLayer | None
     config: EstimatorConfig = field(default_factory=EstimatorConfig)
     meta: dict = field(default_factory=dict)
+    root_vel: RootVelocityNet | None = None    # optional: the learned root velocity (imu_root)
+    bones: BoneModel | None = None             # optional: the learned bones without sensors (bone_model)
 
     # -- persistence -----------------------------------------------------------
     def state(self) -> dict:
@@ -92,6 +116,9 @@ class TotalCaptureModel:
             "fusion": None if self.fusion is None else {"config": asdict(self.fusion.cfg),
                                                         "state": self.fusion.state_dict()},
             "meta": to_plain(self.meta),     # loadable with weights_only (dataclasses -> dicts, ...)
+            **({} if self.root_vel is None else {"root_vel": {"config": asdict(self.root_vel.cfg),
+                                                              "state": self.root_vel.state_dict()}}),
+            **({} if self.bones is None else {"bones": self.bones.state()}),
         }
 
     def save(self, directory: str | Path) -> Path:
@@ -117,6 +144,8 @@ class TotalCaptureModel:
             fusion=mk(ck.get("fusion"), lambda c: FusionLayer(FusionConfig(**c))),
             config=EstimatorConfig(**ck.get("config", {})),
             meta=ck.get("meta", {}),
+            root_vel=mk(ck.get("root_vel"), lambda c: RootVelocityNet(RootVelocityConfig(**c))),
+            bones=None if ck.get("bones") is None else BoneModel.from_state(ck["bones"]),
         )
 
     @classmethod
@@ -215,19 +244,76 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
     vis_ok = None if vis is None else np.isfinite(vis).all(axis=(1, 2))
     if vis is not None and not vis_ok.all():
         info["visual_frames_without_hull"] = int((~vis_ok).sum())
-    imu = imu_ok = foot_rot = foot = None
+    if vis is not None:
+        vis, vis_ok = _trusted_visual(model, seq, cameras, vis, vis_ok, info)
+    imu = imu_ok = foot_rot = foot = imu_rules = None
     if seq.imu is not None:
-        imu, imu_ok, foot_rot, foot = _inertial_branch(model, seq, vis, vis_ok, info)
-    rows = _table_rows(model, vis, vis_ok, imu, imu_ok, foot_rot, foot, info)
+        imu, imu_ok, foot_rot, foot, imu_rules = _inertial_branch(model, seq, vis, vis_ok, info)
+    if vis_ok is not None and imu_ok is not None:
+        from totalcap.estimator.imu_root import frame_ranges
+
+        alone = ~vis_ok & imu_ok
+        info["imu_only_frames"] = {"count": int(alone.sum()), "ranges": frame_ranges(alone)}
+    rows = _table_rows(model, vis, vis_ok, imu, imu_ok, foot_rot, foot, info, imu_rules)
     gt = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[:T]
     return SequenceOutput(f"{seq.subject}/{seq.seq}", rows, vis_ok, imu_ok, gt, info)
 
 
+def _trusted_visual(model: TotalCaptureModel, seq, cameras, vis, vis_ok, info: dict):
+    """``(vis, vis_ok)`` with the frames whose estimate lies mostly outside the rig's views
+    (:func:`totalcap.estimator.imu_root.visual_trust`, ``EstimatorConfig.view_margin``) made NaN and
+    not ok; their count goes into ``info["visual_frames_out_of_view"]``, that of the frames partly out
+    (kept) into ``info["visual_frames_partly_out_of_view"]``."""
+    from totalcap.estimator.imu_root import visual_trust
+    from totalcap.estimator.pvh import PVHConfig
+
+    c = model.config
+    cams = [k for k in (seq.cameras or []) if k.name in seq.matte_paths and (cameras is None or k.name in set(cameras))]
+    if c.view_margin is None or not cams:
+        return vis, vis_ok
+    need = PVHConfig(min_views=c.min_views).views_needed(len(cams))
+    trusted, partly = visual_trust(vis, cams, need, c.view_margin)
+    if partly.any():
+        info["visual_frames_partly_out_of_view"] = int(partly.sum())
+    out = vis_ok & ~trusted
+    if not out.any():
+        return vis, vis_ok
+    info["visual_frames_out_of_view"] = int(out.sum())
+    vis = np.array(vis, float, copy=True)
+    vis[out] = np.nan
+    return vis, vis_ok & ~out
+
+
+def _imu_root(model: TotalCaptureModel, seq, res, root, vis_ok, foot) -> np.ndarray | None:
+    """The IMU skeleton's root ``(T, 3)`` where the visual branch has no trustworthy frame
+    (:mod:`totalcap.estimator.imu_root`: foot contact, plus the learned velocity when the model has
+    one), the visual root elsewhere; None when nothing changes (every frame trusted, no trusted
+    frame at all, ``EstimatorConfig.imu_root = 'hold'``)."""
+    from totalcap.sim.core import conventions as cv
+
+    from totalcap.estimator.contact import FEET
+    from totalcap.estimator.imu_root import root_steps, root_trajectory
+
+    c = model.config
+    if c.imu_root == "hold" or vis_ok is None or vis_ok.all() or not vis_ok.any():
+        return None
+    fps = float(getattr(seq, "fps", 60.0) or 60.0)
+    rel = res.joints - res.joints[:, :1]
+    foot_rot = cv.quat_to_mat(res.bone_quat[:, list(FEET)]) if foot is not None else None
+    net = model.root_vel if c.imu_root == "auto" else None
+    st = root_steps(rel, fps, foot_rot=foot_rot, foot=foot, net=net)
+    return root_trajectory(root, vis_ok, st["step"], st["height"], floor_z=c.floor_z if foot is None else foot.floor_z,
+                           blend=int(round(c.root_blend_s * fps)), close=bool(c.root_close))
+
+
 def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
     """The IMU row of :func:`run_sequence` and what floor contact needs: ``(imu (T, 21, 3),
-    imu_ok (T,), foot_rot, foot)`` (the last two None without floor contact). The root is the
-    visual branch's Hips where it has one, else the ground truth, else the origin; what was
-    done goes into ``info["imu"]``."""
+    imu_ok (T,), foot_rot, foot, imu_rules)`` (foot_rot and foot None without floor contact;
+    ``imu_rules (T, 21, 3)``: with a bones model the joints with the rule bones, at the same
+    root as ``imu``, else None). The root is the
+    visual branch's Hips where it has a trustworthy estimate (``vis_ok``) and the IMUs' own
+    elsewhere (:func:`_imu_root`); without a visual branch the ground truth, else the origin;
+    what was done goes into ``info["imu"]``."""
     from totalcap.estimator.inertial import estimate_sequence
 
     if vis is not None and vis_ok.any():
@@ -242,19 +328,33 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = estimate_sequence(seq, root=root, calibration=model.config.calibration,
-                                calib_seconds=model.config.calib_seconds)
+                                calib_seconds=model.config.calib_seconds, bones=model.bones)
     imu = res.joints
     imu_ok = ~res.lost.all(axis=1)
     foot_rot = foot = None
-    if model.config.floor_contact and res.skeleton is not None:
+    if res.skeleton is not None:
         from totalcap.sim.core import conventions as cv
 
         from totalcap.estimator.contact import FEET, foot_model
 
         calib = slice(0, max(1, int(round(model.config.calib_seconds * float(getattr(seq, "fps", 60.0) or 60.0)))))
         gt_calib = None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[calib]
-        foot = foot_model(res.skeleton, gt_calib, floor_z=model.config.floor_z)
-        foot_rot = cv.quat_to_mat(res.bone_quat[:, list(FEET)])
+        try:
+            foot = foot_model(res.skeleton, gt_calib, floor_z=model.config.floor_z)
+            foot_rot = cv.quat_to_mat(res.bone_quat[:, list(FEET)])
+        except ValueError:                   # no forward direction: the ankles alone (imu_root)
+            if model.config.floor_contact:
+                raise
+    new_root = None if root is None or vis is None else _imu_root(model, seq, res, root, vis_ok, foot)
+    if new_root is not None:
+        moved = np.any(new_root != root, axis=1)
+        imu = np.array(imu, float, copy=True)
+        imu[moved] += (new_root[moved] - root[moved])[:, None, :]
+        how = "foot contact + learned velocity" if model.root_vel is not None and model.config.imu_root == "auto" \
+            else "foot contact"
+        root_src = f"{root_src}; IMUs ({how}) where it has no trustworthy estimate"
+    if not model.config.floor_contact:
+        foot_rot = foot = None
     info["imu"] = dict(res.info, root_source=root_src, missing_sensors=res.missing)
     if res.calib_residual_deg is not None:
         # per sensor, like calib_files_residual_deg (None for a sensor without data)
@@ -262,12 +362,15 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
                                              for s, x in zip(TC_SENSORS, res.calib_residual_deg)}
     if caught:
         info["imu"]["warnings"] = [str(w.message) for w in caught]
-    return imu, imu_ok, foot_rot, foot
+    imu_rules = None if res.joints_rules is None else res.joints_rules + (imu - res.joints)   # imu's root
+    return imu, imu_ok, foot_rot, foot, imu_rules
 
 
-def _table_rows(model: TotalCaptureModel, vis, vis_ok, imu, imu_ok, foot_rot, foot, info: dict) -> dict:
+def _table_rows(model: TotalCaptureModel, vis, vis_ok, imu, imu_ok, foot_rot, foot, info: dict,
+                imu_rules=None) -> dict:
     """The rows of the paper's table (``pvh``, ``pvh_tsp``, ``imu``, ``imu_tsp``, ``fused_mean``,
-    ``fused_dl``: ``(T, 21, 3)`` or None) from the two branches, NaN where a branch has no frame."""
+    ``fused_dl``: ``(T, 21, 3)`` or None) from the two branches, NaN where a branch has no frame;
+    with ``imu_rules`` (a bones model) also that row, the IMU row with the rule bones."""
     rows: dict = {k: None for k in ("pvh", "pvh_tsp", "imu", "imu_tsp", "fused_mean", "fused_dl")}
     if vis is not None:
         rows["pvh"] = vis
@@ -279,6 +382,8 @@ def _table_rows(model: TotalCaptureModel, vis, vis_ok, imu, imu_ok, foot_rot, fo
         imu = np.array(imu, float)
         imu[~imu_ok] = np.nan
         rows["imu"] = imu
+        if imu_rules is not None:
+            rows["imu_rules"] = np.where(imu_ok[:, None, None], imu_rules, np.nan)
         if model.tsp_imu is not None and imu_ok.any():
             r = apply_tsp(model.tsp_imu, _hold_fill(imu, imu_ok))
             r[~imu_ok] = np.nan

@@ -161,7 +161,8 @@ class LiveEstimator:
             return np.full((len(TC_JOINTS), 3), np.nan), False
         bones = bone_rotations(self._last_imu[None], self.q_ref, self.q_ib)[0]
         G = torch.from_numpy(cv.quat_to_mat(global_rotations(
-            {SENSOR_BONE[s]: bones[i][None] for i, s in enumerate(self.sensors) if have[i]}, self.skeleton)))
+            {SENSOR_BONE[s]: bones[i][None] for i, s in enumerate(self.sensors) if have[i]}, self.skeleton,
+            self.model.bones)))
         self._foot_rot = G[0, self._foot_idx].numpy()
         L = G[:, self._parent_idx].transpose(-1, -2) @ G                 # local = G_parentᵀ G_child
         L[:, 0] = G[:, 0]

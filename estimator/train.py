@@ -3,7 +3,8 @@
 **Stage-wise**, in the paper's order: (1) the CNN on PVH volumes of the training
 split; (2) the two LSTMs, each on its own branch's per-frame estimates of the
 training sequences (the CNN's predictions; the IMU forward kinematics placed at the
-CNN's root); (3) the fusion layer on the two LSTMs' outputs. Why not jointly: each
+CNN's root); (3) the fusion layer on the two LSTMs' outputs; (4) the learned root velocity
+(:mod:`totalcap.estimator.imu_root`, the IMU-only root) on the ground-truth joints. Why not jointly: each
 stage's inputs are the previous stage's outputs, so training in stages lets every
 stage see its real input distribution, keeps each step cheap on a CPU (the CNN is
 run once over the training set, not inside the LSTM loop), makes the per-stage
@@ -41,7 +42,7 @@ from totalcap.estimator.temporal import TSP, TSPConfig, apply_tsp, windows
 from totalcap.estimator.volumetric import VolumetricPoseNet, augment, floor_local
 
 CHECKPOINT = "checkpoint.pt"
-STAGES = ("cnn", "tsp_vis", "tsp_imu", "fusion", "done")
+STAGES = ("cnn", "tsp_vis", "tsp_imu", "fusion", "root_vel", "done")
 
 
 @dataclass
@@ -80,6 +81,9 @@ class TrainingConfig:
     fusion_epochs: int = 30
     fusion_batch: int = 256
     fusion_lr: float = 1e-3
+    root_vel_epochs: int = 20     # the learned root velocity (estimator.imu_root); 0: none
+    root_vel_window: int = 10
+    root_vel_hidden: int = 128
     device: str = "auto"
 
     def to_dict(self) -> dict:
@@ -497,6 +501,36 @@ def _fusion_stage(tr: "Trainer", model: TotalCaptureModel, est: list) -> FusionL
     return _fit_sub(tr, "fusion", fus, loss_fn, len(V), cfg.fusion_epochs, cfg.fusion_batch, cfg.fusion_lr)
 
 
+def _root_vel_stage(tr: "Trainer", est: list):
+    """The learned root velocity (:class:`totalcap.estimator.imu_root.RootVelocityNet`) on the training
+    sequences' ground-truth joints; None with ``root_vel_epochs = 0`` or no usable frame."""
+    from totalcap.estimator.imu_root import RootVelocityConfig, RootVelocityNet, root_velocity_data, root_velocity_loss
+
+    cfg = tr.cfg
+    if cfg.root_vel_epochs <= 0:
+        return None
+    rc = RootVelocityConfig(window=cfg.root_vel_window, hidden=cfg.root_vel_hidden)
+    X, Y = root_velocity_data([e["gt"] for e in est], rc.window, rc.fps, cfg.estimator.floor_z)
+    if not len(X):
+        return None
+    torch.manual_seed(cfg.seed + 4)
+    net = RootVelocityNet(rc).to(tr.device)
+    dev = tr.device
+
+    def loss_fn(m, idx, gen):
+        return root_velocity_loss(m, X[idx].to(dev), Y[idx].to(dev), gen)
+
+    return _fit_sub(tr, "root_vel", net, loss_fn, len(X), cfg.root_vel_epochs, cfg.tsp_batch, cfg.tsp_lr).cpu()
+
+
+def training_bodies(roots) -> list[str]:
+    """The visible bodies of the training datasets' mattes, from their manifests (``config.body``;
+    a manifest without the field, or no manifest, is the capsule mannequin)."""
+    from totalcap.sim.formats.totalcapture import read_manifest
+
+    return sorted({str(((read_manifest(r) or {}).get("config") or {}).get("body", "capsules")) for r in roots})
+
+
 def train(roots, out, cfg: TrainingConfig | None = None, progress: bool = True, log=print,
           cnn_from: str | None = None, cnn_init: str | None = None) -> TotalCaptureModel:
     """Run every stage (resuming from ``out/checkpoint.pt``) and write ``out/model.pt``,
@@ -526,9 +560,11 @@ def train(roots, out, cfg: TrainingConfig | None = None, progress: bool = True, 
     model.tsp_imu = None if Xi is None else _tsp_stage(tr, "tsp_imu", Xi, Yi).cpu()
     if model.tsp_vis is not None and model.tsp_imu is not None:
         model.fusion = _fusion_stage(tr, model, est).cpu()
+    model.root_vel = _root_vel_stage(tr, est)
     model.meta = {"training": cfg.to_dict(), "history": tr.ck["history"], "cnn_from": tr.ck.get("cnn_from"),
                   "cnn_init": tr.ck.get("cnn_init"),
                   "data": [str(r) for r in tr.roots],
+                  "bodies": training_bodies(tr.roots),
                   "sequences": [f"{r.subject}/{r.seq}" for _, r in refs]}
     tr.ck.update(stage="done")
     if tr.dist.main:

@@ -1,0 +1,186 @@
+"""The IMU-only root (totalcap.estimator.imu_root) against analytic walks.
+
+Oracles: a made-up walk whose stance foot is fixed in the world (the root's displacement is then
+exactly minus that foot's displacement relative to the root); the blend back onto a given visual
+root; a zero-velocity predictor for the learned root velocity; a save/load round trip.
+"""
+import numpy as np
+import pytest
+import torch
+
+from totalcap.estimator.imu_root import (
+    RootVelocityConfig,
+    RootVelocityNet,
+    contact_steps,
+    fit_root_velocity,
+    frame_ranges,
+    heading_yaw,
+    in_view,
+    predict_root_motion,
+    visual_trust,
+    root_steps,
+    root_trajectory,
+)
+from totalcap.estimator.model import TotalCaptureModel
+from totalcap.sim.core.topology import TC_JOINTS, tc_skeleton
+
+FPS = 60.0
+LF, RF = TC_JOINTS.index("LeftFoot"), TC_JOINTS.index("RightFoot")
+LIFT = 0.2      # swing foot height (m) when it moves horizontally: its contact weight is exp(-20)
+
+
+def analytic_walk(T=240, speed=1.2, yaw=0.3, step=0.6, seed=0):
+    """``(joints (T, 21, 3), root (T, 3))``: the T-pose skeleton turned to ``yaw``, its root moving
+    at ``speed`` along the heading at 0.9 m; the stance foot fixed on the floor (z = 0), the swing
+    foot lifted vertically to ``LIFT`` first, then carried forward a step and put down vertically."""
+    rng = np.random.default_rng(seed)
+    rest = tc_skeleton(1.75).rest_positions()
+    rest = rest - rest[0]
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    fwd = R[:, 0]
+    t = np.arange(T) / FPS
+    root = np.stack([speed * t * fwd[0], speed * t * fwd[1], np.full(T, 0.9)], 1) + [*rng.normal(size=2), 0]
+    J = np.einsum("ij,kj->ki", R, rest)[None] + root[:, None]
+    Ts = step / speed                                    # one step; a stride (2 steps) is one stance + one swing
+    feet = {}
+    for f, j, phase in (("L", LF, 0.0), ("R", RF, 0.5)):
+        base = J[0, j, :2] - fwd[:2] * step * (1 - phase)
+        pos = np.zeros((T, 3))
+        for k in range(T):
+            u = (t[k] / (2 * Ts) + phase) % 1.0          # 0..0.5 stance, 0.5..1 swing
+            n = np.floor(t[k] / (2 * Ts) + phase)
+            x = base + fwd[:2] * 2 * step * n
+            if u < 0.5:
+                pos[k] = [*x, 0.0]
+            else:
+                w = (u - 0.5) / 0.5                      # 0..1 over the swing
+                lift = min(w / 0.2, 1.0, (1 - w) / 0.2) * LIFT
+                carry = np.clip((w - 0.2) / 0.6, 0, 1)
+                pos[k] = [*(x + fwd[:2] * 2 * step * carry), lift]
+        feet[j] = pos
+    for j, pos in feet.items():
+        J[:, j] = pos
+    return J, root
+
+
+def test_contact_dead_reckoning_is_exact_with_a_fixed_stance_foot():
+    J, root = analytic_walk()
+    rel = J - J[:, :1]
+    st = root_steps(rel, FPS)                             # ankles only, no learned model
+    assert np.allclose(st["contact"], 1.0)
+    true = np.diff(root[:, :2], axis=0)
+    assert np.abs(st["step"][1:] - true).max() < 1e-6    # exp(-LIFT / soft) leaks ~1e-9 m
+    # the height puts the lowest foot point on the floor: exact in stance, within soft/e while a foot lifts
+    assert np.abs(st["height"] - 0.9).max() < 0.005
+    # integrated from the last visual root over 3 s without vision: the true path
+    trusted = np.zeros(len(J), bool)
+    trusted[:20] = True
+    out = root_trajectory(root, trusted, st["step"], st["height"], blend=0)
+    assert np.abs(out[:, :2] - root[:, :2]).max() < 1e-4
+    assert np.abs(out[:, 2] - 0.9).max() < 0.005
+
+
+def test_contact_steps_weighted_points():
+    """Two points at the same height share the weight; a point 5 soft-lengths up gets exp(-5) of it."""
+    p = np.zeros((2, 2, 3))
+    p[1, 0, :2] = [0.1, 0.0]              # the first point moves 10 cm
+    s, h, w = contact_steps(p, soft=0.01)
+    assert np.allclose(w[1], 0.5) and np.allclose(s[1], [-0.05, 0.0]) and np.allclose(s[0], 0)
+    p[:, 1, 2] = 0.05
+    s, h, w = contact_steps(p, soft=0.01)
+    assert w[1, 1] / w[1, 0] == pytest.approx(np.exp(-5))
+    assert h[1] == pytest.approx(-(w[1, 1] * 0.05))
+
+
+def test_blend_back_onto_the_visual_root_without_a_jump():
+    T, blend = 200, 30
+    truth = np.stack([np.linspace(0, 2, T), np.zeros(T), np.full(T, 0.9)], 1)
+    step = np.zeros((T, 2))
+    step[1:] = np.diff(truth[:, :2], axis=0) * 1.1        # the IMUs overestimate the distance by 10 %
+    trusted = np.ones(T, bool)
+    trusted[50:120] = False
+    out = root_trajectory(truth, trusted, step, np.full(T, 0.9), blend=blend)
+    assert np.array_equal(out[:50], truth[:50])                              # vision where trusted
+    assert np.array_equal(out[120 + blend:], truth[120 + blend:])            # back on it after the blend
+    off = out[119] - truth[119]
+    assert off[0] == pytest.approx(70 * 0.1 * 2 / (T - 1), rel=1e-6)          # the drift at the end of the gap
+    jumps = np.linalg.norm(np.diff(out, axis=0), axis=1)
+    nominal = 2 / (T - 1)
+    # no frame moves more than the walk's own step plus one blend share of the offset
+    assert jumps.max() < 1.1 * nominal + np.linalg.norm(off) / blend + 1e-9
+    # a jump to the visual root would have been the whole offset
+    assert np.linalg.norm(off) > 5 * (jumps.max() - 1.1 * nominal)
+
+
+def test_height_offset_at_the_exit_is_blended_out():
+    T = 100
+    anchor = np.tile([0.0, 0.0, 0.95], (T, 1))            # vision puts the hips 5 cm above the IMUs' floor height
+    trusted = np.arange(T) < 40
+    out = root_trajectory(anchor, trusted, np.zeros((T, 2)), np.full(T, 0.9), blend=10)
+    assert out[39, 2] == 0.95 and out[50, 2] == pytest.approx(0.9)
+    assert np.abs(np.diff(out[:, 2])).max() <= 0.05 / 10 + 1e-12
+
+
+def test_before_the_first_visual_frame_the_root_runs_backwards():
+    J, root = analytic_walk(T=120)
+    st = root_steps(J - J[:, :1], FPS)
+    trusted = np.arange(120) >= 60
+    out = root_trajectory(root, trusted, st["step"], st["height"])
+    assert np.abs(out[:, :2] - root[:, :2]).max() < 1e-4
+
+
+def test_heading_of_the_hip_line():
+    for yaw in (0.0, 1.0, -2.5):
+        J, _ = analytic_walk(T=2, yaw=yaw)
+        assert heading_yaw(J)[0] == pytest.approx(yaw, abs=1e-9)
+
+
+def test_learned_velocity_beats_zero_velocity():
+    train = [analytic_walk(T=180, speed=sp, yaw=yw, seed=k)[0]
+             for k, (sp, yw) in enumerate([(0.8, 0.0), (1.2, 1.0), (1.5, -2.0), (1.0, 2.5), (0.6, -0.7), (1.3, 0.4)])]
+    cfg = RootVelocityConfig(window=8, hidden=64)
+    net = fit_root_velocity(train, cfg, epochs=40, batch=64, seed=0)
+    J, root = analytic_walk(T=180, speed=1.1, yaw=-1.3, seed=9)
+    step, h = predict_root_motion(net, J - J[:, :1] + [0, 0, 5.0], FPS)     # the root's position is not used
+    true = np.diff(root[:, :2], axis=0) * FPS
+    err = np.mean(np.sum((step[1:] * FPS - true) ** 2, 1))
+    zero = np.mean(np.sum(true ** 2, 1))
+    assert err < 0.003 * zero, (err, zero)                # measured 0.001 of it
+    assert np.abs(h - 0.9).mean() < 0.01
+
+
+def test_in_view_and_frame_ranges():
+    from totalcap.sim.studio.rig import default_rig
+
+    cams = default_rig()
+    J, _ = analytic_walk(T=3, yaw=0.0)
+    J = J - J[:, :1] + [0, 0, 0.9]
+    J[1] += [9.0, 0, 0]                                    # far outside the ring of cameras
+    J[2, 3] = np.nan
+    assert in_view(J, cams, 6).tolist() == [True, False, False]
+    assert frame_ranges(np.array([0, 1, 1, 0, 1], bool)) == [[1, 2], [4, 4]]
+    # trusted: a hull with the root and half of the joints in view; partly: some joint out
+    K = np.repeat(J[:1], 4, axis=0)
+    K[1, TC_JOINTS.index("RightHand")] += [9.0, 0, 0]      # one hand out: partly, still trusted
+    K[2, 0] += [9.0, 0, 0]                                  # the root out
+    K[3, :11] += [9.0, 0, 0]                                # more than half out
+    trusted, partly = visual_trust(K, cams, 6)
+    assert trusted.tolist() == [True, True, False, False] and partly.tolist() == [False, True, True, True]
+    assert frame_ranges(np.zeros(3, bool)) == []
+
+
+def test_model_round_trip_with_the_root_velocity(tmp_path):
+    torch.manual_seed(0)
+    net = RootVelocityNet(RootVelocityConfig(window=6, hidden=16))
+    torch.nn.init.normal_(net.net[-1].weight, std=0.1)
+    m = TotalCaptureModel(None, None, None, None, root_vel=net)
+    m.save(tmp_path)
+    back = TotalCaptureModel.load(tmp_path)
+    assert back.root_vel is not None and back.root_vel.cfg == net.cfg
+    x = torch.randn(4, 6, 21, 3)
+    assert torch.equal(back.root_vel(x), net(x))
+    plain = TotalCaptureModel(None, None, None, None)
+    assert "root_vel" not in plain.state()
+    plain.save(tmp_path / "p")
+    assert TotalCaptureModel.load(tmp_path / "p").root_vel is None
