@@ -64,6 +64,10 @@ def run(args) -> int:
     if round(args.size / args.voxel) > MAX_N:
         raise UserError(f"--size {args.size:g} / --voxel {args.voxel:g} gives {args.size / args.voxel:.0f} voxels "
                         f"per edge; at most {MAX_N}")
+    if args.voxel > args.size:
+        raise UserError(f"--voxel {args.voxel:g} m is larger than the region (--size {args.size:g} m)")
+    if Path(args.out).is_dir():
+        raise UserError(f"--out {args.out}: a folder; give the volume's file name (e.g. {Path(args.out) / 'v.npz'})")
     out = _npz_path(args.out)
     for path in (out, out.with_suffix(".ply")):     # what is written, checked before the work
         check_output_file(path, "--out")
