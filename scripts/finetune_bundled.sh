@@ -24,7 +24,7 @@ cd "$(dirname "$0")/.."
 BASE=${1:?usage: finetune_bundled.sh BASE_MODEL_DIR [WORK_DIR]}
 W=${2:-/tmp/totalcap_finetune}
 T=.venv/bin/totalcap
-P="--resolution 320x180 --imu-noise xsens --matte-noise default --seed 0 --workers 2"
+P="--resolution 320x180 --imu-noise xsens --matte-noise default --body capsules --seed 0 --workers 2"
 SEQS=freestyle1,freestyle2,acting1,acting2,walking1
 $T generate --motions procedural --subjects 6 --first-subject 13 --sequences $SEQS --seconds 6 $P --out "$W/tc_ft"
 $T generate --motions procedural --subjects 6 --first-subject 19 --sequences $SEQS --seconds 6 $P --out "$W/tc_ft2"

@@ -4,7 +4,9 @@
 # Training data: S1-S3, every procedural sequence plus the real BVH files of ../shared/data/bvh
 # (when present), 8 s per procedural motion; S6-S12 (S6 the named heavy_female shape, S7-S12
 # random shapes), the non-test sequences, 6 s per procedural motion; 320x180 mattes, xsens IMU
-# noise, default matte noise.
+# noise, default matte noise, the capsule mannequin's mattes (--body capsules: the bundled model
+# predates the mesh bodies). The procedural freestyle motions were redrawn since (smooth support
+# changes, docs/motion_intake.md), so freestyle1-3 differ from the data that trained the model.
 # Test data: the test sequences (walking2, freestyle3, acting3) of S1-S3 (seen subjects, unseen
 # motions) and of S4-S5 (unseen subjects and motions).
 set -euo pipefail
@@ -13,11 +15,11 @@ W=${1:-/tmp/totalcap_bundled}
 BVH=../shared/data/bvh
 [ -d "$BVH" ] || BVH=""
 T=.venv/bin/totalcap
-COMMON="--seconds 8 --resolution 320x180 --seed 0 --imu-noise xsens --matte-noise default"
+COMMON="--seconds 8 --resolution 320x180 --seed 0 --imu-noise xsens --matte-noise default --body capsules"
 $T generate --motions procedural $BVH --subjects 2 $COMMON --out "$W/tc_sim" --workers 2
 $T generate --motions procedural $BVH --subjects 1 --first-subject 3 $COMMON --out "$W/tc_sim_s3" --workers 2
 TRAIN_SEQS=rom1,rom2,rom3,walking1,walking3,walking4,walking5,freestyle1,freestyle2,acting1,acting2,acting4,acting5
-MORE="--seconds 6 --resolution 320x180 --seed 0 --imu-noise xsens --matte-noise default --sequences $TRAIN_SEQS"
+MORE="--seconds 6 --resolution 320x180 --seed 0 --imu-noise xsens --matte-noise default --body capsules --sequences $TRAIN_SEQS"
 $T generate --motions procedural $BVH --subjects 4 --first-subject 6 $MORE --out "$W/tc_sim_more" --workers 2
 $T generate --motions procedural $BVH --subjects 3 --first-subject 10 $MORE --out "$W/tc_sim_more2" --workers 2
 $T generate --motions procedural --subjects 2 --first-subject 4 --sequences walking2,freestyle3,acting3 \

@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# Data (and then training) for the next bundled model, issues 24 and 25: mesh bodies in garments,
+# a random studio per shard, IMU and matte noise at 0-4x the presets, the procedural library plus
+# its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
+#   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
+# Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
+# Stages: split corpus train-procedural train-corpus test train
+# The corpus: the HDM05 subset of the GitHub repository zhangchi8620/JointLearning-HDM05 (its test/
+# and train/ folders: ASF/AMC, 120 Hz, actors bd bk dg mm tr), unpacked under $HDM05 (default
+# /work/corpus/hdm05). Actors bd, bk and dg train; mm and tr are held out for the held-out-motion
+# table. The Bandai clips of ../shared/data (CC BY-NC) are never used for training.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+W=${1:-/tmp/totalcap_v2}
+shift || true
+STAGES=${*:-split corpus train-procedural train-corpus test train}
+HDM05=${HDM05:-/work/corpus/hdm05}
+T=.venv/bin/totalcap
+PY=.venv/bin/python
+TRAIN_SEQS=rom1,rom2,rom3,walking1,walking3,freestyle1,freestyle2,acting1,acting2
+STUDIO="--rig random --noise-scale 0:4"
+P="--resolution 320x180 --seed 0 --imu-noise xsens --matte-noise default --workers 2"
+
+split() {   # symlink folders: $W/split/{train,heldout}/hdm05/<action folder>/<clips and skeletons>
+    for part in train heldout; do
+        if [ "$part" = train ]; then actors="bd bk dg"; else actors="mm tr"; fi
+        for d in "$HDM05"/*/*/; do
+            rel=${d#"$HDM05"/}
+            for a in $actors; do
+                for f in "$d"HDM_"$a"*; do
+                    [ -e "$f" ] || continue
+                    mkdir -p "$W/split/$part/hdm05/$rel"
+                    ln -sf "$(readlink -f "$f")" "$W/split/$part/hdm05/$rel"
+                done
+            done
+        done
+    done
+}
+
+for stage in $STAGES; do
+    echo "== $stage ($(date -u +%H:%M:%S))"
+    case $stage in
+    split) split ;;
+    corpus)   # retargeted, mirrored / time-warped / spliced copies, with sources.json (licences)
+        $PY scripts/make_training_corpus.py --corpus "$W/split/train/hdm05" --licences scripts/corpus_licences.json \
+            --out "$W/corpus_train" --variants 1 ;;
+    train-procedural)
+        $T generate --motions procedural procedural-extra --subjects 3 --sequences "$TRAIN_SEQS,crouch1,kneel1,kneel2,jump1,turn1,overhead1,floorsit1" \
+            --seconds 6 $STUDIO $P --out "$W/proc_a"
+        $T generate --motions procedural procedural-extra --subjects 10 --first-subject 6 \
+            --sequences "$TRAIN_SEQS,crouch2,kneel1,jump2,turn2,overhead2,floorsit2" --seconds 6 $STUDIO $P --out "$W/proc_b" ;;
+    train-corpus)
+        $T generate --motions "$W/corpus_train" --subjects 3 --first-subject 20 --max-frames 600 $STUDIO $P \
+            --out "$W/corpus_a" ;;
+    test)   # the real-rig-like default studio; mesh and capsule bodies (the cross table)
+        for body in mesh capsules; do
+            $T generate --motions procedural --subjects 5 --sequences walking2,freestyle3,acting3 --seconds 8 \
+                --body $body $P --out "$W/test_proc_$body"
+            $T generate --motions "$W/split/heldout/hdm05" --subjects 2 --first-subject 60 --max-frames 600 \
+                --body $body $P --out "$W/test_mocap_$body"
+        done ;;
+    train)
+        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_a" --out "$W/model" --config scripts/bundled_config.json \
+            --cnn-init bundled
+        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model"
+        for t in test_proc_mesh test_proc_capsules test_mocap_mesh test_mocap_capsules; do
+            $T evaluate --data "$W/$t" --model "$W/model" --split all --json "$W/eval_$t.json"
+        done ;;
+    *) echo "unknown stage $stage" >&2; exit 2 ;;
+    esac
+done
