@@ -1,8 +1,9 @@
 """Render the README figures ``docs/mattes_clean.png`` and ``docs/mattes_noisy.png``:
 the 8 mattes of one frame of the default humanoid seen by the default rig, clean and with
-the 'default' matte noise.
+the 'default' matte noise. The body is what ``generate`` draws by default: the default shape's
+Anny mesh in garments drawn from ``--seed`` (``--body capsules``: the capsule mannequin).
 
-    python scripts/render_mattes_figure.py [--out docs] [--width 640 --height 360] [--seed 0]
+    python scripts/render_mattes_figure.py [--out docs] [--width 640 --height 360] [--seed 0] [--body mesh|capsules]
 
 The frame is taken ~2 s into the procedural 'walking1' motion when :mod:`totalcap.sim.studio.motions` provides
 it, else the humanoid is posed mid-stride by hand. Deterministic for a given seed.
@@ -63,6 +64,33 @@ def _feet(hum, d) -> np.ndarray:
         return np.array([d.xpos[hum.body_ids[n]] for n in ("LeftFoot", "RightFoot")])
 
 
+class _MeshRenderer:
+    """:class:`totalcap.sim.studio.subject_body.MeshSilhouettes` as a context manager."""
+
+    def __init__(self, hum, cams, seed: int):
+        from totalcap.sim.studio.body_mesh import fit_phenotype
+        from totalcap.sim.studio.garments import GarmentLayer, sample_garment
+        from totalcap.sim.studio.subject_body import MeshSilhouettes
+
+        shape = hum.shape
+        body = fit_phenotype(hum.skeleton, shape.mass, shape.sex)
+        spec = sample_garment(np.random.default_rng(seed), shape.sex)
+        print(f"garment: {spec.to_json()}")
+        self.r = MeshSilhouettes(hum, cams, body, GarmentLayer(body, spec, 60.0))
+
+    def __enter__(self):
+        return self.r
+
+    def __exit__(self, *exc):
+        self.r.close()
+
+
+def _renderer(body: str, hum, cams, seed: int):
+    if body == "capsules":
+        return SilhouetteRenderer(hum.model, cams, hum.body_geom_ids)
+    return _MeshRenderer(hum, cams, seed)
+
+
 def _save(path: Path, mattes: np.ndarray, cams, title: str) -> None:
     fig, axes = plt.subplots(2, 4, figsize=(16, 5.4), dpi=100)
     for ax, m, c in zip(axes.ravel(), mattes, cams):
@@ -84,11 +112,12 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=360)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--body", choices=("mesh", "capsules"), default="mesh")
     args = ap.parse_args(argv)
     cams = default_rig(args.width, args.height)
     hum = compile_humanoid()
     d = _frame(hum, args.seed)
-    with SilhouetteRenderer(hum.model, cams, hum.body_geom_ids) as r:
+    with _renderer(args.body, hum, cams, args.seed) as r:
         clean = r.render(d)
     noisy = MatteNoiser(MATTE_PRESETS["default"], np.random.default_rng(args.seed), cams).apply(clean, _feet(hum, d))
     out = Path(args.out)
