@@ -11,6 +11,9 @@ upright, and the camera the one seeing the walk most from the side. Without a BV
 file (or with ``--procedural``) the procedural gait :func:`totalcap.sim.studio.motions.walking` is used (seed 0). The image is a regular RGB
 render (``mujoco.Renderer``) through the MuJoCo camera of the default 8-camera rig
 (:func:`totalcap.sim.studio.rig.default_rig`; radial distortion is not rendered), IMU sites shown.
+With ``--body mesh`` (the default, what ``generate`` draws) the capsules are hidden and the default
+shape's Anny mesh in garments drawn from ``--seed`` is painted over the render (triangles far to
+near, head-light shading, lens term included), with the IMUs on its skin as orange squares.
 """
 from __future__ import annotations
 
@@ -34,6 +37,60 @@ def walking_motion(bvh: Path | None, skeleton):
     return replace(motion, root_pos=motion.root_pos - shift)
 
 
+def _garment_layer(body, sex, seed: int):
+    import numpy as np
+
+    from totalcap.sim.studio.garments import GarmentLayer, sample_garment
+
+    return GarmentLayer(body, sample_garment(np.random.default_rng(seed), sex), fps=60.0)
+
+
+def _pose(hum, body, data):
+    """The joints' global rotations, the root and the skinned vertices in ``data``."""
+    from totalcap.sim.studio.subject_body import MeshSilhouettes
+
+    gq, root = MeshSilhouettes(hum, [], body).global_pose(data)
+    return gq, root, body.pose(gq[None], root[None])[0]
+
+
+def _paint(rgb, cam, body, spec, surfaces, hum, data):
+    """``rgb`` with the shaded clothed mesh painted over it and the IMU sites facing ``cam``."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.collections import PolyCollection
+    from PIL import Image
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from render_garments_figure import COLOURS, face_colours, shaded
+
+    colours = [face_colours(body, spec)] + [np.array(COLOURS["skirt"])] * (spec.bottom == "skirt")
+    colours += [np.array(COLOURS["hair"])] * (len(surfaces) - len(colours))
+    polys, col = shaded(cam, surfaces, colours)
+    H, W = rgb.shape[:2]
+    fig = plt.figure(figsize=(W / 100, H / 100), dpi=100)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.imshow(rgb, interpolation="nearest")
+    ax.add_collection(PolyCollection(polys, facecolors=col, edgecolors="none", antialiased=False))
+    sites = np.array([data.site_xpos[i] for i in hum.site_ids.values()])
+    normals = np.array([data.site_xmat[i].reshape(3, 3)[:, 2] for i in hum.site_ids.values()])
+    facing = np.einsum("sc,sc->s", normals, cam.center - sites) > 0
+    uv, _ = cam.project(sites[facing])
+    ax.scatter(uv[:, 0], uv[:, 1], s=18, marker="s", c=[(1.0, 0.55, 0.0)], edgecolors="black", linewidths=0.5)
+    ax.set_xlim(-0.5, W - 0.5)
+    ax.set_ylim(H - 0.5, -0.5)
+    ax.axis("off")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    buf.seek(0)
+    return np.array(Image.open(buf).convert("RGB"))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bvh", type=Path, default=DEFAULT_BVH if DEFAULT_BVH.is_file() else None)
@@ -43,6 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=960)
     ap.add_argument("--height", type=int, default=540)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "walk_frame.png")
+    ap.add_argument("--body", choices=("mesh", "capsules"), default="mesh")
+    ap.add_argument("--seed", type=int, default=3, help="the garments' seed (--body mesh)")
     args = ap.parse_args(argv)
     if args.procedural:
         args.bvh = None
@@ -60,6 +119,13 @@ def main(argv=None) -> int:
 
     cams = default_rig(args.width, args.height)
     hum = compile_humanoid(cameras=cams)
+    body = None
+    if args.body == "mesh":
+        from totalcap.sim.studio.body_mesh import fit_phenotype
+        from totalcap.sim.studio.body_physics import humanoid_overrides
+
+        body = fit_phenotype(hum.skeleton, hum.shape.mass, hum.shape.sex)
+        hum = compile_humanoid(cameras=cams, **humanoid_overrides(body, hum.shape, hum.skeleton, inertials=False))
     motion = walking_motion(args.bvh, hum.skeleton)
     pos, _ = motion.fk()
     sk = motion.skeleton
@@ -89,11 +155,19 @@ def main(argv=None) -> int:
     i0 = min(frame, 2)
     renderer = mujoco.Renderer(hum.model, args.height, args.width)
     opt = mujoco.MjvOption()
-    opt.sitegroup[IMU_SITE_GROUP] = 1
+    opt.sitegroup[IMU_SITE_GROUP] = int(body is None)
+    opt.geomgroup[1] = int(body is None)        # the capsules
+    layer = None if body is None else _garment_layer(body, hum.shape.sex, args.seed)
     for i, data in iter_playback(hum, motion):
+        if layer is not None:
+            gq, root, verts = _pose(hum, body, data)
+            surfaces = layer.step(gq, root, verts, merge=False)
         if i == i0:
             renderer.update_scene(data, camera=args.cam, scene_option=opt)
             rgb = renderer.render()
+            if layer is not None:
+                cam = next(c for c in cams if c.name == args.cam)
+                rgb = _paint(rgb, cam, body, layer.spec, surfaces, hum, data)
             break
     renderer.close()
     with atomic_path(args.out, suffix=".png") as tmp:
