@@ -442,13 +442,7 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
     _check_inertials(inertials, skel)
     geoms = _segment_geoms(shape, skel)
     masses = shape.segment_masses()
-    mounts = default_imu_mounts(shape, skel)
-    if imu_mounts:
-        unknown = set(imu_mounts) - set(TC_SENSORS)
-        if unknown:
-            raise ValueError(f"unknown IMU sensors {sorted(unknown)}; expected names from {TC_SENSORS}")
-        mounts.update(imu_mounts)
-
+    mounts = _mounts(shape, skel, imu_mounts)
     spec = _new_spec(shape.name)
     if floor:
         _add_floor(spec)
@@ -473,11 +467,7 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
             m = mounts[sensor]
             b.add_site(name=f"imu_{sensor}", pos=list(m.pos), quat=list(m.quat), type=mujoco.mjtGeom.mjGEOM_BOX,
                        size=[0.024, 0.019, 0.006], rgba=list(IMU_RGBA), group=IMU_SITE_GROUP)
-    for sensor in TC_SENSORS:
-        site = f"imu_{sensor}"
-        for suffix, st in (("acc", mujoco.mjtSensor.mjSENS_ACCELEROMETER), ("gyro", mujoco.mjtSensor.mjSENS_GYRO),
-                           ("quat", mujoco.mjtSensor.mjSENS_FRAMEQUAT), ("mag", mujoco.mjtSensor.mjSENS_MAGNETOMETER)):
-            spec.add_sensor(name=f"{sensor}_{suffix}", type=st, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
+    _add_imu_sensors(spec)
     if cameras:
         from totalcap.sim.studio.render import add_cameras  # the camera engineer's module
 
@@ -485,6 +475,27 @@ def build_humanoid(shape: BodyShape | None = None, cameras: list | None = None, 
         spec.visual.global_.offwidth = max(640, max(int(c.width) for c in cameras))
         spec.visual.global_.offheight = max(480, max(int(c.height) for c in cameras))
     return spec
+
+
+def _mounts(shape: BodyShape, skel: Skeleton, imu_mounts: dict | None) -> dict:
+    """:func:`default_imu_mounts` with ``imu_mounts`` replacing the sensors it names (ValueError
+    for a name that is not a TotalCapture sensor)."""
+    mounts = default_imu_mounts(shape, skel)
+    if imu_mounts:
+        unknown = set(imu_mounts) - set(TC_SENSORS)
+        if unknown:
+            raise ValueError(f"unknown IMU sensors {sorted(unknown)}; expected names from {TC_SENSORS}")
+        mounts.update(imu_mounts)
+    return mounts
+
+
+def _add_imu_sensors(spec: mujoco.MjSpec) -> None:
+    """The accelerometer, gyroscope, orientation and magnetometer of every ``imu_<sensor>`` site."""
+    for sensor in TC_SENSORS:
+        site = f"imu_{sensor}"
+        for suffix, st in (("acc", mujoco.mjtSensor.mjSENS_ACCELEROMETER), ("gyro", mujoco.mjtSensor.mjSENS_GYRO),
+                           ("quat", mujoco.mjtSensor.mjSENS_FRAMEQUAT), ("mag", mujoco.mjtSensor.mjSENS_MAGNETOMETER)):
+            spec.add_sensor(name=f"{sensor}_{suffix}", type=st, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
 
 
 def _check_inertials(inertials: dict | None, skel: Skeleton) -> None:
