@@ -161,30 +161,11 @@ def skeleton_file(amc: Path) -> Path | None:
 
 def _read(clip: Path):
     """``clip`` as a Motion (:func:`totalcap.sim.formats.asf_amc.read_motion_file`; an AMC with the
-    ASF of :func:`skeleton_file` when there is one). A file that is not UTF-8 (most of HDM05's
-    AMC files: a Latin-1 ``ü`` in the header comment) is read from a UTF-8 copy of it and its ASF."""
-    import tempfile
-
-    from totalcap.sim.core.errors import FormatError
+    ASF of :func:`skeleton_file` when there is one; the reader decodes HDM05's Latin-1 headers)."""
     from totalcap.sim.formats.asf_amc import read_motion_file
 
     asf = skeleton_file(clip) if clip.suffix.lower() == ".amc" else None
-    try:
-        return read_motion_file(asf, amc=clip) if asf else read_motion_file(clip)
-    except FormatError as e:
-        if "not UTF-8" not in str(e):
-            raise
-    with tempfile.TemporaryDirectory() as tmp:
-        copies = []
-        for f in ([asf] if asf else []) + [clip]:
-            raw = f.read_bytes()
-            try:
-                text = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                text = raw.decode("latin-1")
-            copies.append(Path(tmp) / f.name)
-            copies[-1].write_text(text, encoding="utf-8")
-        return read_motion_file(copies[0], amc=copies[1]) if asf else read_motion_file(copies[0])
+    return read_motion_file(asf, amc=clip) if asf else read_motion_file(clip)
 
 
 def make_corpus(kept: list[tuple[Path, dict]], out: Path, variants: int, seed: int, log=print) -> dict:

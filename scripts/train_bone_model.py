@@ -49,20 +49,6 @@ NOISE_DEG = 2.0
 # ---------------------------------------------------------------------------
 # The corpus -> arrays
 # ---------------------------------------------------------------------------
-def _utf8_copy(path: Path, cache: Path) -> Path:
-    """``path`` as UTF-8 text under ``cache`` (HDM05's header comments are Latin-1)."""
-    out = cache / path.parent.parent.name / path.parent.name / path.name
-    if not out.exists():
-        data = path.read_bytes()
-        try:
-            text = data.decode("utf-8")
-        except UnicodeDecodeError:
-            text = data.decode("latin-1")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
-    return out
-
-
 def hdm05_clips(corpus: Path, val_actor: str) -> list[dict]:
     """Every AMC clip of the corpus: ``{path, asf, actor, action, split}``."""
     clips = []
@@ -103,7 +89,6 @@ def build_data(args, out: Path, log) -> None:
 
     rots, clip_of, table = [], [], []
     shapes = _shapes(args.shapes, args.seed)
-    cache = out / "corpus_utf8"
 
     def add(rot, **entry):
         clip_of.append(np.full(len(rot), len(table), np.int32))
@@ -113,7 +98,7 @@ def build_data(args, out: Path, log) -> None:
     t0 = time.time()
     clips = hdm05_clips(Path(args.corpus), args.val_actor)
     for k, c in enumerate(clips):
-        src = read_asf_amc(_utf8_copy(c["asf"], cache), _utf8_copy(c["path"], cache))
+        src = read_asf_amc(c["asf"], c["path"])
         for shape in (shapes if c["split"] == "train" else shapes[:1]):
             m, _ = load_motion(src, shape.skeleton())
             add(_global_rotations(m), name=c["path"].name, source="hdm05", licence=HDM05_LICENCE,
