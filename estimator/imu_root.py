@@ -379,6 +379,102 @@ def root_trajectory(anchor: np.ndarray, trusted: np.ndarray, step: np.ndarray, h
     return out
 
 
+class LiveRoot:
+    """:func:`root_steps` and :func:`root_trajectory` (``close=False``) one frame at a time, for a
+    capture running now (:class:`totalcap.estimator.streaming.LiveEstimator`).
+
+    :meth:`step` takes a frame's root-relative IMU joints, its foot bone rotations and the visual
+    root when that frame's visual estimate is trusted, and returns the root. From the first trusted
+    frame on it equals the batch functions' root to float rounding (tested); before it there is no
+    root (None: the batch run integrates backwards from that frame, which a live system cannot).
+
+    Args:
+        fps: frames per second.
+        net: the learned root velocity (None: foot contact alone).
+        foot: :class:`~totalcap.estimator.contact.FootModel` (None: the ankles alone).
+        floor_z: the floor's height in the world (metres).
+        blend: frames over which the offset to the visual root is blended out.
+    """
+
+    def __init__(self, fps: float, net: RootVelocityNet | None = None, foot=None, floor_z: float = 0.0,
+                 blend: int = 30, soft: float = 0.01, slow: tuple = (0.3, 0.6)):
+        self.fps, self.net, self.foot = float(fps), net, foot
+        self.floor_z, self.blend, self.soft, self.slow = float(floor_z), int(blend), soft, slow
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past (a new recording)."""
+        self._pts = None          # the previous frame's contact points (P, 3)
+        self._window: list = []   # the last ``net.cfg.window`` root-relative poses
+        self._h_prev = np.nan     # the previous frame's IMU height (floor_z added, held over NaN)
+        self._out = None          # the previous frame's root (3,)
+        self._dz0 = 0.0           # height offset at the start of the current stretch without vision
+        self._k = 0               # frames into that stretch (0: the last frame was trusted)
+        self._off = None          # the offset being blended out after vision came back
+        self._since = 0           # frames since then
+
+    def _motion(self, rel: np.ndarray, foot_rot) -> tuple[np.ndarray, float]:
+        """This frame's root step (2,) and height above the floor, as :func:`root_steps` gives them."""
+        fr = None if foot_rot is None or self.foot is None else np.asarray(foot_rot, float)[None]
+        pts = foot_points(rel[None], fr, self.foot)[0]
+        prev = pts if self._pts is None else self._pts
+        self._pts = pts
+        both = np.stack([prev, pts])
+        step_c, h_c, w = contact_steps(both, self.soft)
+        step_c, h_c, w = step_c[1], h_c[1], w[1]
+        if self.net is None:
+            return step_c, float(h_c)
+        win = self.net.cfg.window
+        self._window = (self._window or [rel] * (win - 1))[-(win - 1):] + [rel]
+        step_l, h_l = predict_root_motion(self.net, np.stack(self._window), self.fps)
+        step_l, h_l = step_l[-1], h_l[-1]
+        dp = np.nan_to_num(pts[:, :2] - prev[:, :2])
+        u = np.linalg.norm(step_l + (w[:, None] * dp).sum(0)) * self.fps
+        c = float(np.clip((self.slow[1] - u) / max(self.slow[1] - self.slow[0], 1e-9), 0.0, 1.0)) \
+            if np.isfinite(u) else 1.0
+        step = c * step_c + (1 - c) * step_l if np.isfinite(step_l).all() else step_c
+        height = c * h_c + (1 - c) * h_l if np.isfinite(h_l) else h_c
+        return step, float(height)
+
+    def step(self, rel: np.ndarray, foot_rot=None, visual_root: np.ndarray | None = None) -> np.ndarray | None:
+        """The root ``(3,)`` metres for this frame, or None before the first trusted visual frame.
+
+        ``rel (21, 3)``: the IMU skeleton's joints relative to its root (NaN: no IMU pose: the
+        root keeps its last height and does not move); ``foot_rot (2, 3, 3)``: the LeftFoot and
+        RightFoot bone rotations; ``visual_root (3,)``: the visual root, given only on frames whose
+        visual estimate is trusted."""
+        step, h = self._motion(np.asarray(rel, float), foot_rot)
+        step = np.where(np.isfinite(step), step, 0.0)
+        h = h + self.floor_z if np.isfinite(h) else self._h_prev
+        h_prev, self._h_prev = self._h_prev, h
+        if visual_root is not None:
+            anchor = np.asarray(visual_root, float).reshape(3)
+            if self._out is not None and self._k > 0:            # the cameras see the subject again
+                dz = h - h_prev if np.isfinite(h) and np.isfinite(h_prev) else 0.0
+                pred = np.concatenate([self._out[:2] + step, [self._out[2] + dz]])
+                self._off, self._since = pred - anchor, 0
+            self._k = 0
+            out = anchor
+            if self._off is not None:
+                self._since += 1
+                if self._since <= self.blend:
+                    out = anchor + self._off * (1.0 - self._since / (self.blend + 1))
+                else:
+                    self._off = None
+        elif self._out is None:
+            return None
+        else:
+            if self._k == 0:
+                self._dz0 = self._out[2] - h_prev if np.isfinite(h_prev) else 0.0
+                self._off = None
+            self._k += 1
+            fade = max(0.0, 1.0 - self._k / (self.blend + 1)) if self.blend > 0 else 0.0
+            z = h + self._dz0 * fade if np.isfinite(h) else self._out[2]
+            out = np.concatenate([self._out[:2] + step, [z]])
+        self._out = np.array(out, float)
+        return self._out.copy()
+
+
 def _fill_nan(x: np.ndarray) -> np.ndarray:
     """NaN entries of ``x (T,)`` held from the last finite one (the first finite one before it; 0 if none)."""
     ok = np.isfinite(x)
@@ -392,4 +488,4 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
 
 __all__ = ["views_seeing", "joints_in_view", "in_view", "visual_trust", "frame_ranges", "foot_points", "contact_steps",
            "RootVelocityConfig", "RootVelocityNet", "heading_yaw", "heading_windows", "root_velocity_data", "root_velocity_loss",
-           "fit_root_velocity", "predict_root_motion", "root_steps", "root_trajectory"]
+           "fit_root_velocity", "predict_root_motion", "root_steps", "root_trajectory", "LiveRoot"]

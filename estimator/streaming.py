@@ -19,11 +19,16 @@ to float rounding, tested):
 
 1. a lost IMU sample holds that sensor's last valid sample (the batch run slerps
    between the valid samples around the gap, which needs the next one);
-2. a frame without a visual hull places the IMU skeleton at the last visual root
-   (the batch run does the same), but before the first hull there is no root: the
-   IMU rows are NaN there (the batch run borrows the first hull's root from the
-   future), unless a root is passed to :meth:`LiveEstimator.step` or the estimator has
-   no visual branch (then the origin, as the batch run does without ground truth);
+2. a frame without a trustworthy visual estimate (no hull, or the body mostly out of the
+   rig's views: :func:`totalcap.estimator.imu_root.visual_trust`, as in the batch run) moves
+   the IMU skeleton's root by the IMUs alone (foot contact plus the model's learned root
+   velocity, :class:`totalcap.estimator.imu_root.LiveRoot`, ``EstimatorConfig.imu_root``),
+   from the last trusted visual root, and blends it back onto the cameras' root when they
+   see the subject again, as the batch run does with ``root_close`` off; but before the
+   first trusted frame there is no root: the IMU rows are NaN there (the batch run
+   integrates backwards from that frame), unless a root is passed to
+   :meth:`LiveEstimator.step` or the estimator has no visual branch (then the origin, as
+   the batch run does without ground truth);
 3. the placement of the grid uses :meth:`VisualEstimator.step`'s window around the
    last centre, which gives the whole-region centre whenever the hull lies inside the
    window (it falls back to the whole region otherwise).
@@ -92,26 +97,36 @@ class LiveEstimator:
             (:func:`totalcap.estimator.inertial.bone_rotations`), sensors in ``sensors`` order.
         sensors: the order of the IMU samples' rows (default :data:`totalcap.sim.core.topology.TC_SENSORS`).
         device: where the visual branch computes.
-        foot: the subject's :class:`~totalcap.estimator.contact.FootModel` for the floor contact of Fused-DL
-            (None: none; :meth:`for_sequence` makes one when ``model.config.floor_contact``).
+        foot: the subject's :class:`~totalcap.estimator.contact.FootModel`: the floor contact of Fused-DL
+            when ``model.config.floor_contact``, and the contact points of the IMU root (None: no floor
+            contact, the ankles for the IMU root; :meth:`for_sequence` makes one).
+        fps: frames per second (the IMU root's velocities and blend).
     """
 
     def __init__(self, model: TotalCaptureModel, cams=None, skeleton: Skeleton | None = None,
                  q_ref: np.ndarray | None = None, q_ib: np.ndarray | None = None, *,
-                 sensors: tuple[str, ...] = TC_SENSORS, device: str = "cpu", foot=None):
+                 sensors: tuple[str, ...] = TC_SENSORS, device: str = "cpu", foot=None, fps: float = 60.0):
+        from totalcap.estimator.imu_root import LiveRoot
         from totalcap.estimator.pvh import PVHConfig
         from totalcap.estimator.volumetric import VisualEstimator
 
         self.model = model
         c = model.config
         self.visual = None
+        self._need = 0                 # cameras that must see a joint for the visual estimate to count
         if model.cnn is not None and cams:
-            self.visual = VisualEstimator(model.cnn, list(cams), size=c.grid_size,
-                                          cfg=PVHConfig(min_views=c.min_views, drop_worst=c.drop_worst),
+            cfg = PVHConfig(min_views=c.min_views, drop_worst=c.drop_worst)
+            self.visual = VisualEstimator(model.cnn, list(cams), size=c.grid_size, cfg=cfg,
                                           device=device, quantize=True, views=c.cnn_views)
+            self._need = cfg.views_needed(len(cams))
         self.sensors = tuple(sensors)
         self.skeleton = skeleton
-        self.foot = foot
+        self.foot = foot if c.floor_contact else None
+        self.root = None               # the IMU root where the cameras have no trustworthy estimate
+        if self.visual is not None and c.imu_root != "hold":
+            net = model.root_vel if c.imu_root == "auto" else None
+            self.root = LiveRoot(fps, net, foot, floor_z=c.floor_z if foot is None else foot.floor_z,
+                                 blend=int(round(c.root_blend_s * fps)))
         self.inertial = skeleton is not None and q_ref is not None and q_ib is not None
         if self.inertial:
             if set(self.sensors) != set(TC_SENSORS):
@@ -132,6 +147,9 @@ class LiveEstimator:
             self.visual.last_center = self.visual.last_grid = None
         self._last_imu = None if not self.inertial else np.full((len(self.sensors), 4), np.nan)
         self._last_root = None
+        self._trusted_root = None      # this frame's visual Hips when its estimate is trusted
+        if self.root is not None:
+            self.root.reset()
         self._last_vis = None          # last usable visual estimate (for the TSP's hold-fill)
         self._last_imu_pose = None
         self._foot_rot = None          # (2, 3, 3) this frame's foot bone rotations (floor contact)
@@ -178,7 +196,14 @@ class LiveEstimator:
             vis = self.visual.step(mattes)
             grid = self.visual.last_grid
         vis_ok = bool(np.isfinite(vis).all())
+        if vis_ok and self.model.config.view_margin is not None:
+            from totalcap.estimator.imu_root import visual_trust
+
+            trusted, _ = visual_trust(vis[None], self.visual.cams, self._need, self.model.config.view_margin)
+            if not trusted[0]:                       # mostly out of the views: as no hull (run_sequence)
+                vis, vis_ok = np.full_like(vis, np.nan), False
         rows["pvh"] = vis
+        self._trusted_root = vis[_HIPS] if vis_ok else None
         if vis_ok:
             self._last_vis = vis
             self._last_root = vis[_HIPS]
@@ -191,20 +216,24 @@ class LiveEstimator:
         The root is ``root`` when given, else the last visual Hips, else the origin when there
         is no visual branch; with a visual branch but no hull yet the row is NaN."""
         imu_ok = False
+        sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
+        rel, fresh = self._imu_joints(sample, valid, np.zeros(3))     # the pose about its root
         if root is not None:
             rp, src = np.asarray(root, float).reshape(3), "given"
+        elif self.root is not None:
+            rp = self.root.step(rel, self._foot_rot, self._trusted_root)
+            src = "visual branch (PVH)" if self._trusted_root is not None else \
+                ("none yet (no visual hull so far)" if rp is None else "IMUs (no trustworthy visual estimate)")
         elif self._last_root is not None:
             rp, src = self._last_root, "visual branch (PVH)"
         elif self.visual is None:
             rp, src = np.zeros(3), "origin (no visual branch)"
         else:
             rp, src = None, "none yet (no visual hull so far)"
-        sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
         if rp is None:
-            self._imu_joints(sample, valid, np.zeros(3))           # keep the held samples current
             ij = np.full((len(TC_JOINTS), 3), np.nan)
         else:
-            ij, fresh = self._imu_joints(sample, valid, rp)
+            ij = rel + rp
             imu_ok = fresh and bool(np.isfinite(ij).all())
             if not imu_ok:
                 ij = np.full_like(ij, np.nan)
@@ -283,12 +312,16 @@ class LiveEstimator:
             calib = slice(0, max(1, int(round(c.calib_seconds * fps))))
             skel, _ = _subject_skeleton(seq, calib, "auto", 1.75)
             q_ref, q_ib = res.q_ref, res.q_ib
-            if c.floor_contact:
-                from totalcap.estimator.contact import foot_model
+            from totalcap.estimator.contact import foot_model
 
+            try:
                 foot = foot_model(skel, None if seq.gt_pos is None else np.asarray(seq.gt_pos, float)[calib],
                                   floor_z=c.floor_z)
-        return cls(model, cams or None, skel, q_ref, q_ib, device=device, foot=foot)
+            except ValueError:                   # no forward direction: the IMU root uses the ankles alone
+                if c.floor_contact:
+                    raise
+        fps = float(getattr(seq, "fps", 60.0) or 60.0)
+        return cls(model, cams or None, skel, q_ref, q_ib, device=device, foot=foot, fps=fps)
 
 
 def run_live(model: TotalCaptureModel, seq, *, cameras=None, device: str = "cpu",

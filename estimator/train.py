@@ -51,7 +51,7 @@ class TrainingConfig:
 
     Data: the training split is ``subjects`` × ``sequences`` (the official TotalCapture
     split by default; the name ``"non-test"`` stands for every sequence but walking2,
-    freestyle3 and acting3) of every ``--data`` root; ``stride`` keeps every k-th frame for the CNN;
+    freestyle3 and acting3, ``"all"`` for every sequence) of every ``--data`` root; ``stride`` keeps every k-th frame for the CNN;
     ``train_fraction`` keeps that share of the training sequences (the train-volume ablation).
     """
 
@@ -192,10 +192,11 @@ def training_sequences(roots, cfg: TrainingConfig):
     subj = {s.lower() for s in cfg.subjects}
     seqs = {s.lower() for s in cfg.sequences}
     non_test = "non-test" in seqs
+    every = "all" in seqs
 
     def wanted(r):
         s = r.seq.lower()
-        return r.subject.lower() in subj and (s in seqs or (non_test and s not in TEST_SEQUENCES))
+        return r.subject.lower() in subj and (every or s in seqs or (non_test and s not in TEST_SEQUENCES))
 
     refs = []
     for root in roots:

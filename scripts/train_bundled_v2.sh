@@ -4,7 +4,10 @@
 # its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
 #   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
 # Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
-# Stages: split corpus train-procedural train-corpus test train
+# Stages: split corpus train-procedural train-corpus train test evaluate
+# Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
+# (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
+# clip and its augmented copy go to different bodies); the held-out clips likewise on S60 and S61.
 # The corpus: the HDM05 subset of the GitHub repository zhangchi8620/JointLearning-HDM05 (its test/
 # and train/ folders: ASF/AMC, 120 Hz, actors bd bk dg mm tr), unpacked under $HDM05 (default
 # /work/corpus/hdm05). Actors bd, bk and dg train; mm and tr are held out for the held-out-motion
@@ -13,7 +16,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/totalcap_v2}
 shift || true
-STAGES=${*:-split corpus train-procedural train-corpus test train}
+STAGES=${*:-split corpus train-procedural train-corpus train test evaluate}
 HDM05=${HDM05:-/work/corpus/hdm05}
 T=.venv/bin/totalcap
 PY=.venv/bin/python
@@ -37,6 +40,19 @@ split() {   # symlink folders: $W/split/{train,heldout}/hdm05/<action folder>/<c
     done
 }
 
+halves() {   # halves SRC DST: symlink folders DST/0 and DST/1, the clips of SRC by sorted position
+    local i=0 f          # (file names are unique in the corpus; every ASF skeleton goes to both halves)
+    mkdir -p "$2/0" "$2/1"
+    while IFS= read -r f; do
+        ln -sf "$(readlink -f "$f")" "$2/$((i % 2))/"
+        i=$((i + 1))
+    done < <(find -L "$1" -type f \( -name '*.bvh' -o -name '*.amc' \) | LC_ALL=C sort)
+    find -L "$1" -type f -name '*.asf' | while IFS= read -r f; do
+        ln -sf "$(readlink -f "$f")" "$2/0/"
+        ln -sf "$(readlink -f "$f")" "$2/1/"
+    done
+}
+
 for stage in $STAGES; do
     echo "== $stage ($(date -u +%H:%M:%S))"
     case $stage in
@@ -47,24 +63,33 @@ for stage in $STAGES; do
     train-procedural)
         $T generate --motions procedural procedural-extra --subjects 3 --sequences "$TRAIN_SEQS,crouch1,kneel1,kneel2,jump1,turn1,overhead1,floorsit1" \
             --seconds 6 $STUDIO $P --out "$W/proc_a"
-        $T generate --motions procedural procedural-extra --subjects 10 --first-subject 6 \
+        $T generate --motions procedural procedural-extra --subjects 3 --first-subject 6 \
             --sequences "$TRAIN_SEQS,crouch2,kneel1,jump2,turn2,overhead2,floorsit2" --seconds 6 $STUDIO $P --out "$W/proc_b" ;;
     train-corpus)
-        $T generate --motions "$W/corpus_train" --subjects 3 --first-subject 20 --max-frames 600 $STUDIO $P \
-            --out "$W/corpus_a" ;;
+        halves "$W/corpus_train/clips" "$W/corpus_halves"
+        for k in 0 1; do
+            $T generate --motions "$W/corpus_halves/$k" --subjects 1 --first-subject $((20 + k)) --max-frames 600 \
+                $STUDIO $P --out "$W/corpus_$k"
+        done ;;
     test)   # the real-rig-like default studio; mesh and capsule bodies (the cross table)
+        [ -d "$W/heldout_halves" ] || halves "$W/split/heldout/hdm05" "$W/heldout_halves"
         for body in mesh capsules; do
             $T generate --motions procedural --subjects 5 --sequences walking2,freestyle3,acting3 --seconds 8 \
                 --body $body $P --out "$W/test_proc_$body"
-            $T generate --motions "$W/split/heldout/hdm05" --subjects 2 --first-subject 60 --max-frames 600 \
-                --body $body $P --out "$W/test_mocap_$body"
+            for k in 0 1; do
+                $T generate --motions "$W/heldout_halves/$k" --subjects 1 --first-subject $((60 + k)) --max-frames 600 \
+                    --body $body $P --out "$W/test_mocap_${body}_$k"
+            done
         done ;;
     train)
-        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_a" --out "$W/model" --config scripts/bundled_config.json \
-            --cnn-init bundled
-        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model"
-        for t in test_proc_mesh test_proc_capsules test_mocap_mesh test_mocap_capsules; do
-            $T evaluate --data "$W/$t" --model "$W/model" --split all --json "$W/eval_$t.json"
+        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model" \
+            --config scripts/bundled_v2_config.json --cnn-init bundled
+        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model" ;;
+    evaluate)
+        for body in mesh capsules; do
+            $T evaluate --data "$W/test_proc_$body" --model "$W/model" --split all --json "$W/eval_test_proc_$body.json"
+            $T evaluate --data "$W/test_mocap_${body}_0" "$W/test_mocap_${body}_1" --model "$W/model" --split all \
+                --json "$W/eval_test_mocap_$body.json"
         done ;;
     *) echo "unknown stage $stage" >&2; exit 2 ;;
     esac

@@ -39,3 +39,15 @@ def test_bundled_model_was_trained_by_the_last_step():
     assert json.loads(json.dumps(stored)) == json.loads(json.dumps(want))
     assert m["config"]["cnn_views"] == 2
     assert len(m["meta"]["history"]["cnn"]) == want["cnn_epochs"]
+
+
+def test_sequence_names_all_and_non_test_select_the_training_split(tiny_dataset):
+    from totalcap.estimator.train import TrainingConfig, training_sequences
+
+    def picked(seqs):
+        cfg = TrainingConfig(subjects=("S1",), sequences=seqs)
+        return [r.seq for _, r in training_sequences([tiny_dataset], cfg)]
+
+    assert picked(("non-test",)) == ["walking1"]            # walking2 is a TotalCapture test sequence
+    assert picked(("all",)) == ["walking1", "walking2"]
+    assert picked(("walking2",)) == ["walking2"]

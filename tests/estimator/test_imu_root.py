@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from totalcap.estimator.imu_root import (
+    LiveRoot,
     RootVelocityConfig,
     RootVelocityNet,
     contact_steps,
@@ -128,6 +129,35 @@ def test_before_the_first_visual_frame_the_root_runs_backwards():
     trusted = np.arange(120) >= 60
     out = root_trajectory(root, trusted, st["step"], st["height"])
     assert np.abs(out[:, :2] - root[:, :2]).max() < 1e-4
+
+
+@pytest.mark.parametrize("learned", [False, True])
+def test_live_root_is_the_batch_root_frame_by_frame(learned):
+    """LiveRoot (causal, one frame at a time) = root_steps + root_trajectory(close=False) from the
+    first trusted frame on, over stretches without vision, a return inside the blend and a NaN pose."""
+    J, root = analytic_walk(T=300, speed=1.1, yaw=0.7, seed=3)
+    rel = J - J[:, :1]
+    rel[140] = np.nan                                      # one frame without an IMU pose
+    wobble = 0.03 * np.sin(np.arange(300) / 9.0)[:, None]
+    anchor = root + wobble * [1.0, -1.0, 0.5]             # vision a little off the truth
+    trusted = np.ones(300, bool)
+    trusted[:20] = False                                  # no root before the first trusted frame
+    trusted[60:130] = trusted[150:156] = trusted[165:240] = False   # 156..164: back for less than a blend
+    net = None
+    if learned:
+        torch.manual_seed(0)
+        net = RootVelocityNet(RootVelocityConfig(window=6, hidden=16)).eval()
+        torch.nn.init.normal_(net.net[-1].weight, std=0.05)     # a non-trivial velocity
+    st = root_steps(rel, FPS, net=net)
+    batch = root_trajectory(anchor, trusted, st["step"], st["height"], blend=12)
+    live = LiveRoot(FPS, net, blend=12)
+    out = [live.step(rel[t], None, anchor[t] if trusted[t] else None) for t in range(300)]
+    assert all(o is None for o in out[:20])
+    got = np.stack(out[20:])
+    assert np.abs(got - batch[20:]).max() < 1e-9
+    assert np.abs(batch[60:130, :2] - anchor[60:130, :2]).max() > 0.02     # the stretches ran on the IMUs
+    live.reset()
+    assert live.step(rel[0], None, None) is None
 
 
 def test_heading_of_the_hip_line():

@@ -88,6 +88,7 @@ def test_missing_frames_follow_the_batch_rules(tiny_dataset, model):
     """No hull in the first frames, a frame without video, a frame without IMU packet: the flags,
     NaN rows, hold-filled TSP windows and the fusion fall-back of run_sequence."""
     seq = _held(load_sequence(tiny_dataset, "S1", "walking1"))
+    model = replace(model, config=replace(model.config, imu_root="hold"))   # the IMU root: the next test
     live = LiveEstimator.for_sequence(model, seq)
     q = seq.imu.quat
     T = 40
@@ -127,6 +128,28 @@ def test_missing_frames_follow_the_batch_rules(tiny_dataset, model):
     # reset starts a new recording
     live.reset()
     assert live.step(None, q[0]).rows["imu"] is not None and live.frames == 1
+
+
+def test_without_video_the_live_imu_root_is_the_batch_one(tiny_dataset, model, monkeypatch):
+    """Video lost for a stretch: the stream moves the IMU skeleton by foot contact and blends it back
+    onto the cameras' root, as run_sequence does (imu_root 'auto', root_close off) on the same visual
+    estimates; the old rule (hold the last visual root) differs."""
+    import totalcap.estimator.model as batch_model
+
+    seq = _held(load_sequence(tiny_dataset, "S1", "walking1"))
+    live = LiveEstimator.for_sequence(model, seq)
+    gone = np.isin(np.arange(seq.num_frames), np.arange(30, 50))
+    frames = [live.step(None if gone[t] else m, seq.imu.quat[t]) for t, m in enumerate(iter_mattes(seq))]
+    rows = {k: np.stack([f.rows[k] for f in frames]) for k in ROWS}
+    assert [f.root_source for f in frames[29:31]] == ["visual branch (PVH)", "IMUs (no trustworthy visual estimate)"]
+    monkeypatch.setattr(batch_model, "visual_joints", lambda *a, **k: rows["pvh"])
+    batch = run_sequence(model, seq)
+    assert batch.info["imu_only_frames"]["ranges"] == [[30, 49]]
+    for k in ("imu", "imu_tsp", "fused_mean", "fused_dl"):
+        assert _maxdiff(rows[k], batch.rows[k]) < TOL, k
+    hips = TC_JOINTS.index("Hips")
+    held = _hold_fill(rows["pvh"][:, hips], ~gone)
+    assert _maxdiff(rows["imu"][:, hips], held, gone) > 1e-3          # not the held visual root
 
 
 def test_imu_only_live_is_the_inertial_branch_at_the_origin(tiny_dataset, model):
