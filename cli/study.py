@@ -7,7 +7,9 @@ Studies (``what``), each a list of *levels* evaluated on the test split of ``dat
   evenly spread around the ring: the cameras are ordered by the azimuth of their centres
   about the rig's centre (starting at the first camera of ``calibration.cal``, in the
   direction that follows the file's numbering), and ``k`` of them are taken at ring
-  positions ``floor(i N / k)``, so 8 cameras give ``cam1,3,5,7`` and ``cam1,2,3,5,6,7``.
+  positions ``floor(i N / k)``, so 8 cameras give ``cam1,3,5,7`` and ``cam1,2,3,5,6,7``. A
+  dataset whose sequences have rigs of their own (``generate --rig random``) takes, per
+  level, ``k`` cameras of each sequence's rig that way, the counts those of its smallest rig.
 * ``pvh-resolution``: models trained at grid sizes 16³, 30³, 48³ (the model's saved training
   config, ``estimator.grid_n`` changed, epochs times ``epochs_scale``) into
   ``OUT/pvh_n{n}/`` (resumable: :func:`totalcap.estimator.train.train`'s checkpoints); a level whose
@@ -298,18 +300,41 @@ class _Ctx:
                         progress=self.progress, log=self.log)
 
 
+def same_rig(a, b, tol: float = 1e-6) -> bool:
+    """Whether two camera lists are the same rig: the same names, centres within ``tol`` metres."""
+    return [c.name for c in a] == [c.name for c in b] and all(
+        np.allclose(x.center, y.center, atol=tol) for x, y in zip(a, b))
+
+
 def _camera_levels(ctx: _Ctx, levels) -> list[Level]:
+    """One level per camera count. One rig for the whole split: the same named subset everywhere;
+    sequences with rigs of their own (``generate --rig random``): each sequence's own subset of that
+    many cameras, evenly spread round its ring, the counts defaulting to those of its smallest rig."""
     from totalcap.sim.formats.totalcapture import load_sequence
 
-    ref = select_sequences(ctx.data, ctx.split)[0]
-    cams = load_sequence(ctx.data, ref.subject, ref.seq).cameras
-    if not cams:
-        raise UserError(f"{ctx.data}: no camera calibration: the cameras study needs mattes and calibration.cal")
+    refs = select_sequences(ctx.data, ctx.split)
+    rigs = {f"{r.subject}/{r.seq}": load_sequence(ctx.data, r.subject, r.seq).cameras for r in refs}
+    if not all(rigs.values()):
+        bad = next(k for k, v in rigs.items() if not v)
+        raise UserError(f"{ctx.data}: {bad} has no camera calibration: the cameras study needs mattes and "
+                        "calibration.cal")
+    first = next(iter(rigs.values()))
     out = []
-    for k, names in camera_subsets(cams, levels).items():
-        spec = ",".join(names)
-        out.append(Level(f"cams{k}", k, str(k), lambda spec=spec: ctx.evaluate(ctx.data, cameras=spec),
-                         {"cameras": names}))
+    if all(same_rig(first, r) for r in rigs.values()):
+        for k, names in camera_subsets(first, levels).items():
+            spec = ",".join(names)
+            out.append(Level(f"cams{k}", k, str(k), lambda spec=spec: ctx.evaluate(ctx.data, cameras=spec),
+                             {"cameras": names}))
+        return out
+    key, smallest = min(rigs.items(), key=lambda kv: len(kv[1]))
+    try:
+        counts = list(camera_subsets(smallest, levels))
+    except UserError as e:
+        raise UserError(f"{e} (the smallest rig of the split, {key}'s)") from None
+    for k in counts:
+        pick = lambda cams, k=k: camera_subsets(cams, [k])[k]
+        out.append(Level(f"cams{k}", k, str(k), lambda pick=pick: ctx.evaluate(ctx.data, cameras=pick),
+                         {"cameras": f"{k} of each sequence's own rig"}))
     return out
 
 
@@ -537,7 +562,8 @@ def format_markdown(summary: dict) -> str:
         for r in summary["rows"]:
             parts.append(f"| {ROW_TITLES.get(r, r)} | " + " | ".join(_mm(l[metric][r]) for l in lv) + " |")
     if summary["what"] == "cameras":
-        parts += ["", "Cameras: " + "; ".join(f"{l['label']}: {','.join(l['cameras'])}" for l in lv)]
+        parts += ["", "Cameras: " + "; ".join(
+            f"{l['label']}: {l['cameras'] if isinstance(l['cameras'], str) else ','.join(l['cameras'])}" for l in lv)]
     return "\n".join(parts) + "\n"
 
 

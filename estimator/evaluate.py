@@ -201,14 +201,16 @@ def _configured(model, calibration: str | None, floor_contact: bool | None, view
     return model
 
 
-def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str | None = None, split: str = "test",
+def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras=None, split: str = "test",
              subjects=None, align: str = "auto", floor_contact: bool | None = None, views: int | None = None,
              progress: bool = False, log=print, calibration: str | None = None,
              gt_ori_convention: str = "auto") -> dict:
     """Run the model on the split of ``root`` (one dataset root or a list of them) and return the
     JSON document (see the module docstring).
 
-    Streams are cleaned and aligned on loading
+    ``cameras``: the cameras used, ``'1,3,5,7'`` or ``'cam1,cam3'`` (None: all), or a function of a
+    sequence's cameras (:class:`~totalcap.sim.core.camera.Camera` list) returning the names to use,
+    for datasets whose sequences have rigs of their own. Streams are cleaned and aligned on loading
     (:func:`totalcap.sim.preprocess.streams.load_clean_sequence`): ``align='auto'`` measures the IMU
     lag against the ground truth,
     ``'start'`` / ``'end'`` align the first / last frames. What was found per sequence is
@@ -230,7 +232,12 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras: str |
         for ref in select_sequences(r, split, subjects):
             seq = load_clean_sequence(r, ref.subject, ref.seq, align=align, gt_ori_convention=gt_ori_convention)
             names = [c.name for c in (seq.cameras or [])]
-            cams = parse_cameras(cameras, names) if seq.cameras else None
+            if not seq.cameras:
+                cams = None
+            elif callable(cameras):                     # per sequence: its own rig (a random-rig dataset)
+                cams = list(cameras(seq.cameras))
+            else:
+                cams = parse_cameras(cameras, names)
             cache = PVHCache(Path(r) / ".pvh_cache")
             out, *refused = run_with_fallback(
                 lambda m, s: run_sequence(m, s, cameras=cams, cache=cache, progress=progress), model, seq)

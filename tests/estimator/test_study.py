@@ -173,6 +173,39 @@ def test_cameras_study(tiny_dataset, tiny_model, tmp_path):
         run_study("cameras", tiny_dataset, tiny_model, out, progress=False, log=logs2.append)
 
 
+def test_cameras_study_on_per_sequence_rigs(tiny_dataset, tiny_model, tmp_path):
+    """`generate --rig random` gives each sequence its own rig (6-12 cameras): each level takes k
+    cameras of each sequence's own rig, evenly spread, the counts those of the smallest rig."""
+    import shutil
+
+    from totalcap.sim.studio.generate import GenerateConfig, generate
+
+    motions = tmp_path / "motions"
+    motions.mkdir()
+    for f in ("walk_1.bvh", "walk_2.bvh"):
+        shutil.copy(tiny_dataset.parent / "motions" / f, motions / f)
+    data = tmp_path / "data"
+    generate(GenerateConfig(motions=(str(motions),), out=str(data), subjects=1, resolution=(160, 90), seed=4,
+                            max_frames=40, rig="random", body="capsules", matte_noise="none"), progress=False)
+    refs = {q: load_sequence(data, "S1", q).cameras for q in ("walking1", "walking2")}
+    sizes = {q: len(c) for q, c in refs.items()}
+    assert len(set(sizes.values())) == 2 or not all(
+        np.allclose(a.center, b.center) for a, b in zip(*refs.values())), sizes   # two different rigs
+    s = run_study("cameras", data, tiny_model, tmp_path / "study", split="all", progress=False, log=lambda *_: None)
+    n = min(sizes.values())
+    assert [l["x"] for l in s["levels"]] == camera_counts(n)
+    for lv in s["levels"]:
+        k = lv["x"]
+        doc = json.loads((tmp_path / "study" / "cameras" / f"cams{k}.json").read_text())
+        for q, cams in refs.items():
+            used = doc["sequences"][f"S1/{q}"]["cameras"]
+            assert used == camera_subsets(cams, [k])[k] and len(used) == k
+    assert "of each sequence's own rig" in (tmp_path / "study" / "cameras.md").read_text()
+    with pytest.raises(UserError, match="smallest rig"):
+        run_study("cameras", data, tiny_model, tmp_path / "study2", split="all", levels=[n + 1], progress=False,
+                  log=lambda *_: None)
+
+
 @pytest.mark.slow
 def test_retraining_studies(tiny_dataset, tiny_model, tmp_path):
     out = tmp_path / "study"
