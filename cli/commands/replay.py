@@ -19,6 +19,11 @@ def add_arguments(p) -> None:
                    help="error model of the simulated IMUs (default xsens)")
     p.add_argument("--matte-noise", choices=("none", "default", "harsh"), default="default")
     p.add_argument("--seed", type=opt.seed, default=0)
+    p.add_argument("--body", choices=("mesh", "capsules"), default="mesh",
+                   help="the visible body of the mattes: 'mesh', the skinned mesh fitted to each sequence's bone "
+                        "lengths (recorded in the manifest), or 'capsules', the capsule mannequin (default mesh)")
+    p.add_argument("--garments", choices=("on", "off"), default="on",
+                   help="with the mesh body, clothes and hair drawn from the seed and the subject (default on)")
     p.add_argument("--subjects", type=opt.text, metavar="LIST", help="only these subjects, e.g. S5")
     p.add_argument("--sequences", type=opt.text, metavar="LIST", help="only these sequences, e.g. acting3")
 
@@ -53,7 +58,8 @@ def run(args) -> int:
         raise UserError("--out must differ from --data (the recording is copied, never changed)")
     cfg = ReplayConfig(data=args.data, out=args.out, resolution=tuple(args.resolution), physics=args.physics,
                        imu_noise=imu_noise_option(args.imu_noise), matte_noise=args.matte_noise, seed=args.seed,
-                       subjects=_names(args.subjects), sequences=_names(args.sequences))
+                       subjects=_names(args.subjects), sequences=_names(args.sequences), body=args.body,
+                       garments=args.garments == "on")
     man = replay_dataset(cfg)
     print(f"{args.out}: {len(man['shards'])} sequence(s) replayed, {len(man['skipped'])} skipped; "
           f"real: {', '.join(k for k, v in man['modalities'].items() if v == 'real')}; "

@@ -8,7 +8,10 @@ humanoid with that subject's bone lengths and writes a dataset in the layout hol
   byte (their original names);
 * simulated mattes for every camera of the recording's rig (``calibration.cal``, scaled to the
   matte resolution; the default rig when the recording has none), written as
-  ``calibration.cal`` at that resolution;
+  ``calibration.cal`` at that resolution; the body seen is the skinned mesh fitted to the
+  sequence's bone lengths and a mass of 22 kg/m² × height² (``ReplayConfig.body``, as
+  ``generate --body``; the sex is not known and taken as male), dressed by a garment layer drawn
+  from the seed and the subject (the same clothes in all its sequences), or the capsule mannequin;
 * a simulated IMU stream (:func:`totalcap.sim.formats.layout.simulated_sensors_name`, the
   ``.sensors`` format under a name the readers do not take for the real stream), the sensors
   mounted as the recording's ``calib_imu_bone`` says (else the default mounts) and the Xsens
@@ -146,7 +149,7 @@ def imu_setup(shape, skel: Skeleton, calib_ref, calib_bone, imu_noise="none"):
 class Replay:
     """A sequence set up for replay: ``motion``, ``shape``, the humanoid ``hum`` with the cameras
     ``rig`` (a list of :class:`~totalcap.sim.core.camera.Camera`, or None), ``imu_mounts``, the
-    IMU error model ``em`` and ``info`` (JSON-ready)."""
+    IMU error model ``em``, ``info`` (JSON-ready) and, with the mesh body, ``body`` and ``garment``."""
 
     motion: Motion
     shape: object
@@ -155,13 +158,41 @@ class Replay:
     imu_mounts: dict
     em: object
     info: dict
+    body: object = None          # the fitted BodyMesh of the mesh body (None: the capsule mannequin)
+    garment: object = None       # its GarmentSpec (None: none)
 
 
-def prepare(files, rig=None, imu_noise="none") -> Replay:
+def replay_garment(seed: int, subject: str, sex: str = "male"):
+    """The garment of a replayed subject (``'S3'``): :func:`totalcap.sim.studio.garments.sample_garment`
+    seeded from ``SeedSequence([seed, 3])``'s child 2, as ``generate`` seeds subject S3's."""
+    from totalcap.sim.studio.garments import sample_garment
+
+    n = int(subject[1:]) if subject[1:].isdigit() else sum(map(ord, subject))
+    return sample_garment(np.random.default_rng(np.random.SeedSequence([int(seed), n]).spawn(3)[2]), sex)
+
+
+def _skin_mounts(body, shape, skel: Skeleton, mounts: dict, calib_bone) -> dict:
+    """The IMU sites on ``body``'s skin (:func:`totalcap.sim.studio.body_physics.skin_imu_mounts`); with
+    the recording's ``calib_bone`` each keeps the orientation it says (``mounts``)."""
+    from totalcap.sim.studio.body_physics import skin_imu_mounts
+    from totalcap.sim.studio.humanoid import ImuMount
+
+    skin = skin_imu_mounts(body, shape, skel)
+    if calib_bone is None:
+        return {s: skin.get(s, m) for s, m in mounts.items()}
+    return {s: ImuMount(skin[s].pos, m.quat) if s in skin else m for s, m in mounts.items()}
+
+
+def prepare(files, rig=None, imu_noise="none", body: str = "capsules", garments: bool = False,
+            seed: int = 0) -> Replay:
     """Set up the replay of a :class:`totalcap.sim.formats.totalcapture.SequenceFiles` (whole
-    streams) on the cameras ``rig`` (None: no cameras)."""
+    streams) on the cameras ``rig`` (None: no cameras), the visible ``body`` ``'capsules'`` or
+    ``'mesh'`` (fitted to the sequence's bone lengths and mass; with ``garments``, dressed by
+    :func:`replay_garment` of ``seed``)."""
     from totalcap.sim.studio.humanoid import BodyShape, compile_humanoid
+    from totalcap.sim.studio.subject_body import check_body
 
+    check_body(body)
     if files.gt_pos is None or files.gt_ori is None:
         raise UserError(f"{files.ref.subject}/{files.ref.seq}: replay needs both gt_skel_gbl_pos.txt and "
                         "gt_skel_gbl_ori.txt")
@@ -170,9 +201,19 @@ def prepare(files, rig=None, imu_noise="none") -> Replay:
     h = motion.meta["height_m"]
     shape = BodyShape(f"{files.ref.subject}_replay", height=h, mass=float(np.clip(22.0 * h * h, 15.0, 250.0)))
     mounts, em, info = imu_setup(shape, motion.skeleton, files.calib_ref, files.calib_bone, imu_noise)
+    mesh = garment = None
+    if body == "mesh":
+        from totalcap.sim.studio.body_mesh import fit_phenotype
+        from totalcap.sim.studio.subject_body import mesh_body_record
+
+        mesh = fit_phenotype(motion.skeleton, shape.mass, shape.sex)
+        mounts = _skin_mounts(mesh, shape, motion.skeleton, mounts, files.calib_bone)
+        garment = replay_garment(seed, files.ref.subject, shape.sex) if garments else None
+        info = {**info, "mounts": info["mounts"] + ", on the mesh's skin",
+                "body": {**mesh_body_record(mesh, shape.mass, None, garment), "sex": "assumed male"}}
     hum = compile_humanoid(shape, cameras=rig, imu_mounts=mounts, skeleton=motion.skeleton)
     info = {**info, "frames": T, "height_m": h, "fk_error_mm": motion.meta["fk_error_mm"]}
-    return Replay(motion, shape, hum, rig, mounts, em, info)
+    return Replay(motion, shape, hum, rig, mounts, em, info, mesh, garment)
 
 
 def play(rp: Replay, physics: bool, start, step, finish) -> dict:
@@ -189,8 +230,14 @@ def play(rp: Replay, physics: bool, start, step, finish) -> dict:
 
         state = start()
         try:
+            inertials = None
+            if rp.body is not None:                       # the masses and inertias of the mesh's segments
+                from totalcap.sim.studio.body_physics import segment_inertials
+
+                inertials = segment_inertials(rp.body, rp.shape.mass)
             pb = PhysicsPlayback(compile_humanoid(rp.shape, cameras=rp.rig, imu_mounts=rp.imu_mounts,
-                                                  skeleton=rp.motion.skeleton), rp.motion, PhysicsConfig())
+                                                  skeleton=rp.motion.skeleton, inertials=inertials),
+                                 rp.motion, PhysicsConfig())
             for i, d in pb:
                 step(state, i, d)
             finish(state, True)
@@ -248,8 +295,11 @@ class ReplayConfig:
         physics: physics playback (floor contact) instead of kinematic.
         imu_noise: error model of the simulated IMUs (a preset name or an ImuErrorModel).
         matte_noise: error model of the mattes (a preset name of :data:`totalcap.sim.studio.render.MATTE_PRESETS`).
-        seed: seed of the simulated noise.
+        seed: seed of the simulated noise and of the garments.
         subjects, sequences: only these (lower-case names), None = all.
+        body: the visible body, ``'mesh'`` (the fitted skinned mesh, its IMU sites on the skin and,
+            in physics playback, its segment masses) or ``'capsules'`` (the mannequin).
+        garments: with the mesh body, clothes and hair (:func:`replay_garment`).
     """
 
     data: str
@@ -261,6 +311,8 @@ class ReplayConfig:
     seed: int = 0
     subjects: tuple | None = None
     sequences: tuple | None = None
+    body: str = "mesh"
+    garments: bool = True
 
 
 def _matte_sinks(rp: Replay, folder: Path, cfg: ReplayConfig, rng):
@@ -274,9 +326,18 @@ def _matte_sinks(rp: Replay, folder: Path, cfg: ReplayConfig, rng):
     subj, seq, T = rp.motion.name.split("_")[0], rp.motion.name.split("_", 1)[1], rp.motion.num_frames
     r_imu, r_matte = rng.spawn(2)
 
+    def renderer():
+        if rp.body is None:
+            return SilhouetteRenderer(rp.hum.model, rp.rig, rp.hum.body_geom_ids)
+        from totalcap.sim.studio.garments import GarmentLayer
+        from totalcap.sim.studio.subject_body import MeshSilhouettes
+
+        layer = None if rp.garment is None else GarmentLayer(rp.body, rp.garment, rp.motion.fps)
+        return MeshSilhouettes(rp.hum, rp.rig, rp.body, layer)
+
     def start():
         return {"imu": ImuSimulator(rp.hum, rp.em, np.random.default_rng(r_imu), fps=rp.motion.fps),
-                "ren": SilhouetteRenderer(rp.hum.model, rp.rig, rp.hum.body_geom_ids),
+                "ren": renderer(),
                 "noise": MatteNoiser(MATTE_PRESETS[cfg.matte_noise], np.random.default_rng(r_matte), rp.rig),
                 "sens": SensorsWriter(folder / layout.simulated_sensors_name(seq), "aux", T, TC_SENSORS),
                 "mattes": [MatteWriter(folder / layout.matte_name(subj, seq, k + 1), c.width, c.height,
@@ -304,7 +365,7 @@ def replay_sequence(files, folder: Path, cfg: ReplayConfig, rig) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     for kind, src in sorted(files.ref.files.items()):
         shutil.copyfile(src, folder / src.name)
-    rp = prepare(files, rig, cfg.imu_noise)
+    rp = prepare(files, rig, cfg.imu_noise, body=cfg.body, garments=cfg.garments, seed=cfg.seed)
     rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), int(files.ref.subject[1:]),
                                                         sum(map(ord, files.ref.seq))]))
     holder = {}
@@ -382,7 +443,8 @@ def replay_dataset(cfg: ReplayConfig, log=print) -> dict:
                           "imu_simulated": "simulated", "calibration": "real" if cal else "simulated"},
            "replay": {"source": str(src), "rig": str(cal) if cal else "the default rig",
                       "resolution": [int(w), int(h)], "physics": bool(cfg.physics), "seed": int(cfg.seed),
-                      "matte_noise": cfg.matte_noise,
+                      "matte_noise": cfg.matte_noise, "body": cfg.body,
+                      "garments": bool(cfg.garments and cfg.body == "mesh"),
                       "imu_noise": cfg.imu_noise if isinstance(cfg.imu_noise, str) else "a preset file"},
            "shards": shards, "skipped": skipped}
     atomic_write_text(out / layout.MANIFEST, json.dumps(man, indent=1, sort_keys=True) + "\n")

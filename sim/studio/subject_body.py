@@ -165,15 +165,22 @@ def body_record(cfg, subject_index: int, garment=None) -> dict | None:
     body = subject_body(cfg, subject_index)
     if body is None:
         return None
+    return mesh_body_record(body, subject_shape(cfg, subject_index).mass, subject_prior(cfg, subject_index),
+                            garment)
+
+
+def mesh_body_record(body, mass_kg: float, prior: dict | None = None, garment=None) -> dict:
+    """The record of a fitted mesh ``body`` (:func:`body_record`'s fields) for a subject of ``mass_kg``
+    fitted with the phenotype ``prior`` (None: none) and dressed in ``garment`` (a GarmentSpec or None)."""
     z = body.rest_vertices[:, 2]
     return {
         "model": body_model_id(),
         "phenotype": {k: float(v) for k, v in sorted(body.phenotype.items())},
         "garment": None if garment is None else garment.to_json(),
         "height_m": float(z.max() - z.min()),
-        "mass_kg": float(subject_shape(cfg, subject_index).mass),
+        "mass_kg": float(mass_kg),
         "volume_l": body.volume_l(),
-        "fit": {"prior": subject_prior(cfg, subject_index), "girth": float(body.girth)},
+        "fit": {"prior": prior, "girth": float(body.girth)},
     }
 
 

@@ -39,8 +39,59 @@ def replayed(download):
     src, dl, base = download
     out = base / "replayed"
     assert main(["replay", "--data", str(dl), "--out", str(out), "--resolution", "64x36",
-                 "--matte-noise", "none"]) == 0
+                 "--matte-noise", "none", "--body", "capsules"]) == 0
     return out
+
+
+def _ious(a_root, b_root, cams=(1, 5), frames=120):
+    from totalcap.sim.formats import layout
+    from totalcap.sim.formats.mattes import MatteReader
+
+    out = []
+    for k in cams:
+        with MatteReader(a_root / SEQ[0] / SEQ[1] / layout.matte_name(*SEQ, k)) as a, \
+                MatteReader(b_root / SEQ[0] / SEQ[1] / layout.matte_name(*SEQ, k)) as b:
+            for _ in range(frames):
+                x, y = a.read() > 127, b.read() > 127
+                out.append((x & y).sum() / max((x | y).sum(), 1))
+    return np.array(out)
+
+
+def test_replay_on_the_mesh_body(download, replayed, tmp_path):
+    """The default body: the skinned mesh fitted to the replayed bone lengths (its record in the
+    manifest, the IMU sites on its skin), against the generator's mesh mattes of the same motion."""
+    from totalcap.sim.studio.generate import GenerateConfig, generate
+    from totalcap.sim.studio.replay import replay_garment
+
+    src, dl, base = download
+    gen = tmp_path / "generated_mesh"
+    generate(GenerateConfig(out=str(gen), subjects=1, resolution=(64, 36), max_frames=120, seconds=4.0, seed=1,
+                            sequences=(SEQ[1],), matte_noise="none", body="mesh", garments=False),
+             progress=False, log=lambda s: None)
+    bare, dressed = tmp_path / "bare", tmp_path / "dressed"
+    assert main(["replay", "--data", str(dl), "--out", str(bare), "--resolution", "64x36",
+                 "--matte-noise", "none", "--garments", "off"]) == 0
+    assert main(["replay", "--data", str(dl), "--out", str(dressed), "--resolution", "64x36",
+                 "--matte-noise", "none", "--seed", "3"]) == 0
+    man = json.loads((bare / "manifest.json").read_text())
+    assert man["replay"]["body"] == "mesh" and man["replay"]["garments"] is False
+    rec = man["shards"]["S1/walking2"]["replay"]
+    assert rec["mounts"].endswith("on the mesh's skin")
+    body = rec["body"]
+    assert 0.95 <= body["volume_l"] / body["mass_kg"] <= 1.05 and body["garment"] is None
+    assert abs(body["height_m"] - rec["height_m"]) < 0.08
+    worn = json.loads((dressed / "manifest.json").read_text())["shards"]["S1/walking2"]["replay"]["body"]["garment"]
+    assert worn == replay_garment(3, "S1").to_json()
+    # the replayed mesh against the generator's (another fit: the subject's mass and girths differ) and
+    # against the capsule replay. Measured: mean 0.917, min 0.840 (64x36); vs the capsules 0.863; the
+    # clothes change 0.076 of the union. Asserted within about twice the measured 1 - IoU
+    mesh_vs_gen, mesh_vs_caps = _ious(bare, gen), _ious(bare, replayed)
+    clothed_vs_bare = _ious(dressed, bare)
+    print("IoU replay mesh vs generator mesh: mean %.3f min %.3f; vs capsule replay: mean %.3f; clothed vs bare: "
+          "mean %.3f" % (mesh_vs_gen.mean(), mesh_vs_gen.min(), mesh_vs_caps.mean(), clothed_vs_bare.mean()))
+    assert mesh_vs_gen.mean() > 0.84 and mesh_vs_gen.min() > 0.68
+    assert mesh_vs_caps.mean() < mesh_vs_gen.mean()
+    assert clothed_vs_bare.mean() < 0.96
 
 
 def test_replay_writes_the_layout(download, replayed):
