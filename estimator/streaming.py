@@ -47,7 +47,7 @@ from totalcap.sim.core.errors import ModalityUnavailable
 from totalcap.sim.core.skeleton import Skeleton
 from totalcap.sim.core.topology import SENSOR_BONE, TC_JOINTS, TC_SENSORS
 
-from totalcap.estimator.fusion import apply_fusion, fuse_mean
+from totalcap.estimator.fusion import Reliability, apply_fusion, fuse_mean
 from totalcap.estimator.metrics import ROWS as ROW_NAMES
 from totalcap.estimator.model import SequenceOutput, TotalCaptureModel
 from totalcap.estimator.temporal import StreamingTSP
@@ -153,6 +153,9 @@ class LiveEstimator:
         self._last_vis = None          # last usable visual estimate (for the TSP's hold-fill)
         self._last_imu_pose = None
         self._foot_rot = None          # (2, 3, 3) this frame's foot bone rotations (floor contact)
+        fus = self.model.fusion
+        self._reliability = None if fus is None or fus.cfg.context <= 0 else \
+            Reliability(fus.cfg.joints, fus.cfg.context, fus.cfg.fps)
         self.frames = 0
 
     # ------------------------------------------------------------------
@@ -250,7 +253,8 @@ class LiveEstimator:
         vo, io = np.array([vis_ok]), np.array([imu_ok])
         rows["fused_mean"] = fuse_mean(v, i, vo, io)[0]
         if self.model.fusion is not None:
-            rows["fused_dl"] = apply_fusion(self.model.fusion, v, i, vo, io)[0]
+            ctx = None if self._reliability is None else self._reliability.step(v[0], i[0], vis_ok, imu_ok)[None]
+            rows["fused_dl"] = apply_fusion(self.model.fusion, v, i, vo, io, ctx=ctx)[0]
             if self.foot is not None and imu_ok and self._foot_rot is not None:
                 from totalcap.estimator.contact import apply_floor_contact
 

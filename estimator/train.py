@@ -36,7 +36,7 @@ import torch.nn.functional as F
 from totalcap.sim.core.errors import UserError, atomic_path, atomic_write_text
 from totalcap.sim.core.topology import SEEN_SUBJECTS, TC_JOINTS, TRAIN_SEQUENCES
 
-from totalcap.estimator.fusion import FusionConfig, FusionLayer
+from totalcap.estimator.fusion import FusionConfig, FusionLayer, reliability_features
 from totalcap.estimator.model import EstimatorConfig, TotalCaptureModel, _hold_fill, visual_joints
 from totalcap.estimator.temporal import TSP, TSPConfig, apply_tsp, windows
 from totalcap.estimator.volumetric import VolumetricPoseNet, augment, floor_local
@@ -78,6 +78,7 @@ class TrainingConfig:
     tsp_lr: float = 1e-3
     fusion_hidden: int = 256
     fusion_align: bool = True
+    fusion_context: float = 1.0   # seconds of the fusion's reliability averages (estimator.fusion); 0: none
     fusion_epochs: int = 30
     fusion_batch: int = 256
     fusion_lr: float = 1e-3
@@ -483,21 +484,28 @@ def _trained_cnn(tr: "Trainer", refs, cnn_init) -> VolumetricPoseNet:
 def _fusion_stage(tr: "Trainer", model: TotalCaptureModel, est: list) -> FusionLayer:
     """Train the fusion layer on the two TSP outputs of the frames where both branches have a pose."""
     cfg = tr.cfg
-    V, I, G = [], [], []
+    fc = FusionConfig(hidden=cfg.fusion_hidden, align=cfg.fusion_align, context=cfg.fusion_context)
+    V, I, G, C = [], [], [], []
     for e in est:
         if e["vis"] is None or e["imu"] is None:
             continue
         ok = e["vis_ok"] & e["imu_ok"]
-        V.append(apply_tsp(model.tsp_vis, _hold_fill(e["vis"], e["vis_ok"]))[ok])
-        I.append(apply_tsp(model.tsp_imu, _hold_fill(e["imu"], e["imu_ok"]))[ok])
+        v = apply_tsp(model.tsp_vis, _hold_fill(e["vis"], e["vis_ok"]))
+        i = apply_tsp(model.tsp_imu, _hold_fill(e["imu"], e["imu_ok"]))
+        if fc.context > 0:      # the reliability features over the whole sequence, as at inference
+            C.append(reliability_features(v, i, e["vis_ok"], e["imu_ok"], context_s=fc.context, fps=fc.fps)[ok])
+        V.append(v[ok])
+        I.append(i[ok])
         G.append(e["gt"][ok])
     V, I, G = (torch.as_tensor(np.concatenate(a), dtype=torch.float32) for a in (V, I, G))
+    Cx = torch.as_tensor(np.concatenate(C)) if C else None
     torch.manual_seed(cfg.seed + 3)
-    fus = FusionLayer(FusionConfig(hidden=cfg.fusion_hidden, align=cfg.fusion_align)).to(tr.device)
+    fus = FusionLayer(fc).to(tr.device)
     dev = tr.device
 
     def loss_fn(m, idx, gen):
-        return F.mse_loss(m(V[idx].to(dev), I[idx].to(dev)), G[idx].to(dev))
+        ctx = None if Cx is None else Cx[idx].to(dev)
+        return F.mse_loss(m(V[idx].to(dev), I[idx].to(dev), None, None, ctx), G[idx].to(dev))
 
     return _fit_sub(tr, "fusion", fus, loss_fn, len(V), cfg.fusion_epochs, cfg.fusion_batch, cfg.fusion_lr)
 

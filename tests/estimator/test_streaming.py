@@ -24,6 +24,7 @@ from totalcap.sim.core.topology import TC_JOINTS, TC_SENSORS
 
 from totalcap.estimator.metrics import ROWS  # noqa: E402  (the table's six rows)
 TOL = 1e-6          # metres: float32 rounding of the CNN/LSTM/fusion (same ops, other batch sizes)
+TOL_DL = 5e-6       # Fused-DL: its reliability features (logs of squared jitter) amplify that rounding (1.4e-6)
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +34,7 @@ def model():
     torch.manual_seed(0)
     cnn = VolumetricPoseNet(30, 21, 4, 32).eval()
     tv, ti = (TSP(TSPConfig(hidden=16, layers=1)).eval() for _ in range(2))
-    fus = FusionLayer(FusionConfig(hidden=16)).eval()
+    fus = FusionLayer(FusionConfig(hidden=16, context=0.5)).eval()       # with its reliability context
     for m in (tv.head, ti.head, fus.alpha, fus.delta):
         torch.nn.init.normal_(m.weight, std=0.05)
         torch.nn.init.normal_(m.bias, std=0.02)
@@ -74,14 +75,16 @@ def test_stream_equals_batch(tiny_dataset, tmp_path, model):
     for t in np.nonzero(lost.any(1))[0]:
         bad[t:t + W] = True
     for k in ("imu", "imu_tsp", "fused_mean", "fused_dl"):
-        assert _maxdiff(live.rows[k], batch.rows[k], ~bad) < TOL, k
+        # Fused-DL's reliability context remembers the lost frames' estimates: before the first one only
+        frames = ~bad if k != "fused_dl" else np.arange(seq.num_frames) < np.argmax(lost.any(1))
+        assert _maxdiff(live.rows[k], batch.rows[k], frames) < (TOL_DL if k == "fused_dl" else TOL), k
     # ... where they do differ (the test can fail), by a held-vs-slerped sensor's effect only
     lost_frames = lost.any(1)
     assert _maxdiff(live.rows["imu"], batch.rows["imu"], lost_frames) > 1e-4
     # and the batch run on the stream with the lost samples held is the stream, everywhere
     held = run_sequence(model, _held(seq), cache=cache)
     for k in ROWS:
-        assert _maxdiff(live.rows[k], held.rows[k]) < TOL, k
+        assert _maxdiff(live.rows[k], held.rows[k]) < (TOL_DL if k == "fused_dl" else TOL), k
 
 
 def test_missing_frames_follow_the_batch_rules(tiny_dataset, model):

@@ -139,3 +139,84 @@ def test_mpjpe_and_table():
     assert column_of("S1/freestyle3") == ("FS3", "seen")
     txt = format_table({"pvh": {"mean": 12.0, "per_sequence": {"S1/walking2": 12.0}}, "imu": None})
     assert "3D PVH" in txt and "n/a" in txt and "12.0" in txt
+
+
+def _noisy_sequences(rng, imu_sigmas, T=400, vis_sigma=0.02):
+    """Per sequence: smooth poses, the visual estimate with white noise ``vis_sigma`` m, the inertial
+    one with its own ``imu_sigma``: which branch to trust changes from sequence to sequence."""
+    out = []
+    for s in imu_sigmas:
+        gt = _smooth_poses(rng, T)
+        out.append((gt + rng.normal(scale=vis_sigma, size=gt.shape), gt + rng.normal(scale=s, size=gt.shape), gt))
+    return out
+
+
+def _fit_fusion(cfg, seqs, steps=600, seed=0):
+    from totalcap.estimator.fusion import fusion_context
+
+    torch.manual_seed(seed)
+    m = FusionLayer(cfg)
+    V, I, G, C = [], [], [], []
+    for v, i, g in seqs:
+        V.append(v)
+        I.append(i)
+        G.append(g)
+        c = fusion_context(m, v, i)
+        C.append(np.zeros((len(v), 0), np.float32) if c is None else c)
+    V, I, G, C = (torch.as_tensor(np.concatenate(a), dtype=torch.float32) for a in (V, I, G, C))
+    opt = torch.optim.Adam(m.parameters(), 3e-3)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(0, len(V), (256,), generator=gen)
+        loss = ((m(V[idx], I[idx], None, None, C[idx] if cfg.context > 0 else None) - G[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return m.eval()
+
+
+def test_reliability_context_shifts_the_weights_with_the_noise_level():
+    """The IMU noise differs per sequence (5-80 mm): a fusion that sees the recent jitter and
+    disagreement (context) weights the branches by their noise, a per-frame one cannot. Measured
+    (mm): quiet IMU plain 14.6, context 9.1 (IMU alone 8.0, the ideal inverse-variance weighting
+    about 7.7); noisy IMU plain 67.3, context 33.2 (vision alone 32.0, ideal about 31)."""
+    rng = np.random.default_rng(7)
+    train = _noisy_sequences(rng, np.geomspace(0.005, 0.08, 12))
+    test = _noisy_sequences(rng, [0.005, 0.08])
+    plain = _fit_fusion(FusionConfig(hidden=64), train)
+    ctx = _fit_fusion(FusionConfig(hidden=64, context=1.0), train)
+    errs = {}
+    for k, (v, i, g) in zip(("quiet", "noisy"), test):
+        errs[k] = {name: mpjpe_mm(x, g)[0] for name, x in (
+            ("plain", apply_fusion(plain, v, i)), ("ctx", apply_fusion(ctx, v, i)), ("vis", v), ("imu", i))}
+    print({k: {n: round(x, 1) for n, x in e.items()} for k, e in errs.items()})
+    for k, e in errs.items():
+        assert e["ctx"] < 1.3 * min(e["vis"], e["imu"]), (k, e)            # near the better branch (1.04-1.14)
+    assert errs["quiet"]["ctx"] < 0.8 * errs["quiet"]["plain"], errs       # measured 0.62
+    assert errs["noisy"]["ctx"] < 0.7 * errs["noisy"]["plain"], errs       # measured 0.49
+
+
+def test_reliability_context_is_causal_and_streams():
+    from totalcap.estimator.fusion import Reliability, reliability_features
+
+    rng = np.random.default_rng(1)
+    v, i, _ = _noisy_sequences(rng, [0.03], T=120)[0]
+    vo, io = np.ones(120, bool), np.ones(120, bool)
+    vo[50:55] = False
+    io[80] = False
+    full = reliability_features(v, i, vo, io, context_s=0.5, fps=60.0)
+    cut = reliability_features(v[:70], i[:70], vo[:70], io[:70], context_s=0.5, fps=60.0)
+    np.testing.assert_array_equal(full[:70], cut)                          # the future is not used
+    r = Reliability(21, 0.5, 60.0)
+    np.testing.assert_allclose(np.stack([r.step(v[t], i[t], vo[t], io[t]) for t in range(120)]), full, atol=1e-6)
+    assert (full[0, :42] == 0).all() and np.isfinite(full).all()           # no jitter before three frames
+    # analytic: white noise of sigma on each coordinate gives a second difference of variance 6 sigma^2
+    # per coordinate, 18 sigma^2 summed over x y z (root-relative: the root's noise adds its own)
+    r = Reliability(21, 5.0, 60.0)
+    n = rng.normal(scale=0.01, size=(3000, 21, 3))
+    f = np.stack([r.step(n[t], n[t], True, True) for t in range(3000)])
+    est = np.exp(f[-1, 1:21])                       # inertial jitter, the non-root joints
+    assert np.median(est) == pytest.approx(36 * 1e-4, rel=0.2)             # 18 s^2 of the joint + 18 s^2 of the root
+    m = FusionLayer(FusionConfig(hidden=8, context=0.5))
+    with pytest.raises(ValueError, match="context"):
+        m(torch.zeros(2, 21, 3), torch.zeros(2, 21, 3))
