@@ -37,7 +37,11 @@ IMU skeleton alone, as IMU-only capture methods do:
    visual frame the root is integrated from the last trusted visual root (before the first
    one: backwards from it); when the cameras see the subject again the difference between
    the integrated and the visual root is blended out over ``blend`` frames (linearly, no
-   jump); the height's offset at the start of a stretch likewise.
+   jump); the height's offset at the start of a stretch likewise. With ``fit_steps`` the
+   steps are first corrected by a scale and a turn about Z fitted to the cameras
+   (:class:`StepFit`): the contact steps of a real IMU skeleton are off by a few per cent in
+   length (its leg and foot orientations are), which over a few seconds out of view is the
+   largest error.
 
 Causal: each frame's estimate uses that frame and earlier ones only (except before the first
 trusted visual frame, whose root comes from that frame). Units and frames: metres, seconds,
@@ -90,17 +94,19 @@ def in_view(joints: np.ndarray, cams, need: int, margin: float = 0.1) -> np.ndar
     return joints_in_view(joints, cams, need, margin).all(axis=1)
 
 
-def visual_trust(joints: np.ndarray, cams, need: int, margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def visual_trust(joints: np.ndarray, cams, need: int, margin: float = 0.1,
+                 fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """``(trusted (T,), partly (T,))`` for the visual estimate ``joints (T, J, 3)`` (NaN: no hull).
 
     ``partly``: some joint out of view (the hull is cut there). ``trusted``: a hull, with the root
-    and at least half of the joints in view. A hull cut at the edge still places the body well (on a
-    walk leaving the views, with up to a third of the true joints outside, Fused-DL on the truncated
-    hull was 11–49 mm against 43–69 mm on the IMU root), so only a body mostly gone hands over."""
+    and at least ``fraction`` of the joints in view. The CNN's joints of a cut hull are drawn
+    inwards, so on them only a body mostly gone shows (``fraction`` 0.5); the IMU skeleton placed
+    at the visual root keeps its limbs and shows a cut body (:func:`totalcap.estimator.model.run_sequence`
+    tests both, ``EstimatorConfig.imu_view_fraction``)."""
     inside = joints_in_view(joints, cams, need, margin)
     hull = np.isfinite(np.asarray(joints, float)).all(axis=(1, 2))
     partly = hull & ~inside.all(axis=1)
-    trusted = hull & inside[:, HIPS] & (inside.mean(axis=1) >= 0.5)
+    trusted = hull & inside[:, HIPS] & (inside.mean(axis=1) >= fraction - 1e-9)
     return trusted, partly
 
 
@@ -324,8 +330,61 @@ def root_steps(rel: np.ndarray, fps: float, *, foot_rot=None, foot=None, net: Ro
 # ---------------------------------------------------------------------------
 # 5. The trajectory: integrated without vision, blended back onto it
 # ---------------------------------------------------------------------------
+class StepFit:
+    """The scale and turn that map the IMU root steps onto the cameras' root, fitted causally.
+
+    Over runs of trusted frames the IMU steps and the visual root's displacements are summed in
+    chunks of ``chunk`` frames (a chunk's sums are far less noisy than one frame's, whose noise
+    would bias a least-squares fit towards 0); each closed chunk adds to exponentially forgotten
+    (``memory`` frames) sums, and the factor is the complex least-squares ``c = Σ conj(z_imu) z_vis /
+    Σ |z_imu|²`` (``z = x + i y``: ``|c|`` the scale, ``arg c`` the turn). It is 1 until the chunks
+    hold ``min_path`` metres of IMU path, and clipped to ``scale`` and ``±max_turn`` radians."""
+
+    def __init__(self, chunk: int = 30, memory: float = 600.0, min_path: float = 1.0,
+                 scale: tuple = (0.7, 1.3), max_turn: float = 0.26):
+        self.chunk, self.min_path, self.scale, self.max_turn = int(chunk), float(min_path), scale, float(max_turn)
+        self.lam = float(np.exp(-self.chunk / float(memory)))
+        self.s_ii = self.path = 0.0
+        self.s_iv = 0j
+        self.break_chunk()
+
+    def break_chunk(self) -> None:
+        """Drop the open chunk (the run of trusted frames ended)."""
+        self._zi, self._zv, self._n = 0j, 0j, 0
+
+    def update(self, step: np.ndarray, moved: np.ndarray) -> None:
+        """Add one trusted frame: the IMU ``step (2,)`` and the visual root's displacement ``moved (2,)``
+        from the frame before (also trusted)."""
+        if not (np.isfinite(step).all() and np.isfinite(moved).all()):
+            self.break_chunk()
+            return
+        self._zi += complex(step[0], step[1])
+        self._zv += complex(moved[0], moved[1])
+        self._n += 1
+        if self._n == self.chunk:
+            self.s_ii = self.lam * self.s_ii + abs(self._zi) ** 2
+            self.s_iv = self.lam * self.s_iv + np.conj(self._zi) * self._zv
+            self.path = self.lam * self.path + abs(self._zi)
+            self.break_chunk()
+
+    def factor(self) -> complex:
+        """The current correction ``c`` (1 before ``min_path`` metres were seen)."""
+        if self.path < self.min_path or self.s_ii <= 0:
+            return 1.0 + 0j
+        c = self.s_iv / self.s_ii
+        return float(np.clip(abs(c), *self.scale)) * np.exp(1j * float(np.clip(np.angle(c), -self.max_turn,
+                                                                                  self.max_turn)))
+
+    @staticmethod
+    def apply(c: complex, step: np.ndarray) -> np.ndarray:
+        """``step (..., 2)`` scaled and turned by ``c``."""
+        z = c * (step[..., 0] + 1j * step[..., 1])
+        return np.stack([z.real, z.imag], -1)
+
+
 def root_trajectory(anchor: np.ndarray, trusted: np.ndarray, step: np.ndarray, height: np.ndarray,
-                    floor_z: float = 0.0, blend: int = 30, close: bool = False) -> np.ndarray:
+                    floor_z: float = 0.0, blend: int = 30, close: bool = False,
+                    fit_steps: bool = False) -> np.ndarray:
     """The root ``(T, 3)``: ``anchor`` (the visual root) on ``trusted`` frames, the IMU root elsewhere
     (module docstring, 5).
 
@@ -338,11 +397,15 @@ def root_trajectory(anchor: np.ndarray, trusted: np.ndarray, step: np.ndarray, h
         close: not causal: the offset found when the cameras see the subject again is spread over
             the stretch without vision instead (linearly, none at its start, all at its end), and
             nothing is blended after it (a batch run, which knows where the stretch ends).
+        fit_steps: correct the steps of each stretch by the :class:`StepFit` of the trusted
+            frames before it (causal; before the first trusted frame: uncorrected).
     """
     anchor = np.asarray(anchor, float)
     ok = np.asarray(trusted, bool)
     T = len(ok)
     step = np.where(np.isfinite(step), step, 0.0)
+    if fit_steps:
+        step = _fitted_steps(anchor, ok, step)
     h = np.asarray(height, float) + floor_z
     if not np.isfinite(h).all():
         h = _fill_nan(h)
@@ -394,12 +457,14 @@ class LiveRoot:
         foot: :class:`~totalcap.estimator.contact.FootModel` (None: the ankles alone).
         floor_z: the floor's height in the world (metres).
         blend: frames over which the offset to the visual root is blended out.
+        fit_steps: correct the steps by a :class:`StepFit` to the cameras (:func:`root_trajectory`).
     """
 
     def __init__(self, fps: float, net: RootVelocityNet | None = None, foot=None, floor_z: float = 0.0,
-                 blend: int = 30, soft: float = 0.01, slow: tuple = (0.3, 0.6)):
+                 blend: int = 30, soft: float = 0.01, slow: tuple = (0.3, 0.6), fit_steps: bool = False):
         self.fps, self.net, self.foot = float(fps), net, foot
         self.floor_z, self.blend, self.soft, self.slow = float(floor_z), int(blend), soft, slow
+        self.fit_steps = bool(fit_steps)
         self.reset()
 
     def reset(self) -> None:
@@ -412,6 +477,23 @@ class LiveRoot:
         self._k = 0               # frames into that stretch (0: the last frame was trusted)
         self._off = None          # the offset being blended out after vision came back
         self._since = 0           # frames since then
+        self._fit = StepFit() if self.fit_steps else None
+        self._c = 1.0 + 0j        # the step correction of the current stretch
+        self._prev_anchor = None  # the previous frame's visual root, when it was trusted
+
+    def _fitted(self, step: np.ndarray, anchor: np.ndarray | None) -> np.ndarray:
+        """``step`` corrected as :func:`root_trajectory` with ``fit_steps`` does; the fit updated on
+        consecutive trusted frames."""
+        if self._fit is None:
+            return step
+        prev, self._prev_anchor = self._prev_anchor, anchor
+        if anchor is not None and prev is not None:
+            self._fit.update(step, anchor[:2] - prev[:2])
+            return step
+        if anchor is None and prev is not None:
+            self._c = self._fit.factor()
+        self._fit.break_chunk()
+        return StepFit.apply(self._c, step)
 
     def _motion(self, rel: np.ndarray, foot_rot) -> tuple[np.ndarray, float]:
         """This frame's root step (2,) and height above the floor, as :func:`root_steps` gives them."""
@@ -445,10 +527,11 @@ class LiveRoot:
         visual estimate is trusted."""
         step, h = self._motion(np.asarray(rel, float), foot_rot)
         step = np.where(np.isfinite(step), step, 0.0)
+        anchor = None if visual_root is None else np.asarray(visual_root, float).reshape(3)
+        step = self._fitted(step, anchor)
         h = h + self.floor_z if np.isfinite(h) else self._h_prev
         h_prev, self._h_prev = self._h_prev, h
-        if visual_root is not None:
-            anchor = np.asarray(visual_root, float).reshape(3)
+        if anchor is not None:
             if self._out is not None and self._k > 0:            # the cameras see the subject again
                 dz = h - h_prev if np.isfinite(h) and np.isfinite(h_prev) else 0.0
                 pred = np.concatenate([self._out[:2] + step, [self._out[2] + dz]])
@@ -475,6 +558,23 @@ class LiveRoot:
         return self._out.copy()
 
 
+def _fitted_steps(anchor: np.ndarray, ok: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """``step`` with the frames of each stretch without trusted vision (and the first trusted frame
+    after it, whose step ends the stretch) corrected by the :class:`StepFit` of the trusted frames
+    before the stretch; the other trusted frames' steps unchanged (the root is the visual one there)."""
+    fit, out = StepFit(), np.array(step, float, copy=True)
+    c = 1.0 + 0j
+    for t in range(1, len(ok)):
+        if ok[t] and ok[t - 1]:
+            fit.update(step[t], anchor[t, :2] - anchor[t - 1, :2])
+            continue
+        if not ok[t] and ok[t - 1]:
+            c = fit.factor()                       # frozen over the stretch, and its return frame's step
+        out[t] = StepFit.apply(c, step[t])
+        fit.break_chunk()
+    return out
+
+
 def _fill_nan(x: np.ndarray) -> np.ndarray:
     """NaN entries of ``x (T,)`` held from the last finite one (the first finite one before it; 0 if none)."""
     ok = np.isfinite(x)
@@ -488,4 +588,4 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
 
 __all__ = ["views_seeing", "joints_in_view", "in_view", "visual_trust", "frame_ranges", "foot_points", "contact_steps",
            "RootVelocityConfig", "RootVelocityNet", "heading_yaw", "heading_windows", "root_velocity_data", "root_velocity_loss",
-           "fit_root_velocity", "predict_root_motion", "root_steps", "root_trajectory", "LiveRoot"]
+           "fit_root_velocity", "predict_root_motion", "root_steps", "root_trajectory", "LiveRoot", "StepFit"]

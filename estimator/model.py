@@ -70,6 +70,11 @@ class EstimatorConfig:
         root_blend_s: seconds over which the IMU root is blended back onto the visual root.
         root_close: spread that correction over the frames without vision instead (not causal:
             :func:`totalcap.estimator.imu_root.root_trajectory` ``close``).
+        imu_view_fraction: the visual estimate also counts only where the IMU skeleton, placed at
+            the visual root, has its root and this fraction of its joints in view (the CNN's
+            joints of a cut hull are drawn inwards; the IMU skeleton's are not); None: no such test.
+        root_fit: correct the IMU root's steps by a scale and a turn fitted to the cameras' root on
+            the trusted frames before (:class:`totalcap.estimator.imu_root.StepFit`).
         view_margin: a visual estimate counts only where its root and half of its joints, and
             the points this many metres beside them, are seen by ``min_views`` cameras
             (:func:`totalcap.estimator.imu_root.visual_trust`); None: wherever there is a hull.
@@ -87,6 +92,8 @@ class EstimatorConfig:
     imu_root: str = "auto"
     root_blend_s: float = 0.5
     root_close: bool = False
+    root_fit: bool = True
+    imu_view_fraction: float | None = 1.0
     view_margin: float | None = 0.1
 
 
@@ -248,7 +255,7 @@ def run_sequence(model: TotalCaptureModel, seq, *, cameras=None, cache=None, pro
         vis, vis_ok = _trusted_visual(model, seq, cameras, vis, vis_ok, info)
     imu = imu_ok = foot_rot = foot = imu_rules = None
     if seq.imu is not None:
-        imu, imu_ok, foot_rot, foot, imu_rules = _inertial_branch(model, seq, vis, vis_ok, info)
+        imu, imu_ok, foot_rot, foot, imu_rules, vis, vis_ok = _inertial_branch(model, seq, vis, vis_ok, info, cameras)
     if vis_ok is not None and imu_ok is not None:
         from totalcap.estimator.imu_root import frame_ranges
 
@@ -265,13 +272,11 @@ def _trusted_visual(model: TotalCaptureModel, seq, cameras, vis, vis_ok, info: d
     not ok; their count goes into ``info["visual_frames_out_of_view"]``, that of the frames partly out
     (kept) into ``info["visual_frames_partly_out_of_view"]``."""
     from totalcap.estimator.imu_root import visual_trust
-    from totalcap.estimator.pvh import PVHConfig
 
     c = model.config
-    cams = [k for k in (seq.cameras or []) if k.name in seq.matte_paths and (cameras is None or k.name in set(cameras))]
+    cams, need = _view_cameras(model, seq, cameras)
     if c.view_margin is None or not cams:
         return vis, vis_ok
-    need = PVHConfig(min_views=c.min_views).views_needed(len(cams))
     trusted, partly = visual_trust(vis, cams, need, c.view_margin)
     if partly.any():
         info["visual_frames_partly_out_of_view"] = int(partly.sum())
@@ -279,6 +284,34 @@ def _trusted_visual(model: TotalCaptureModel, seq, cameras, vis, vis_ok, info: d
     if not out.any():
         return vis, vis_ok
     info["visual_frames_out_of_view"] = int(out.sum())
+    vis = np.array(vis, float, copy=True)
+    vis[out] = np.nan
+    return vis, vis_ok & ~out
+
+
+def _view_cameras(model: TotalCaptureModel, seq, cameras) -> tuple[list, int]:
+    """The cameras whose mattes the visual branch uses, and how many must see a point (the PVH's)."""
+    from totalcap.estimator.pvh import PVHConfig
+
+    cams = [k for k in (seq.cameras or []) if k.name in seq.matte_paths and (cameras is None or k.name in set(cameras))]
+    return cams, (PVHConfig(min_views=model.config.min_views).views_needed(len(cams)) if cams else 0)
+
+
+def _inertial_view(model: TotalCaptureModel, seq, cameras, vis, vis_ok, imu, info: dict):
+    """``(vis, vis_ok)`` with the frames where the IMU skeleton ``imu (T, 21, 3)``, placed at the visual
+    root, is out of view (``EstimatorConfig.imu_view_fraction``) made NaN and not ok; their count in
+    ``info["visual_frames_cut_by_the_views"]``."""
+    from totalcap.estimator.imu_root import visual_trust
+
+    c = model.config
+    cams, need = _view_cameras(model, seq, cameras)
+    if c.view_margin is None or c.imu_view_fraction is None or not cams or not vis_ok.any():
+        return vis, vis_ok
+    trusted, _ = visual_trust(imu, cams, need, c.view_margin, fraction=c.imu_view_fraction)
+    out = vis_ok & ~trusted & np.isfinite(imu).all(axis=(1, 2))
+    if not out.any() or out.sum() == vis_ok.sum():      # keep at least one visual frame to anchor the root
+        return vis, vis_ok
+    info["visual_frames_cut_by_the_views"] = int(out.sum())
     vis = np.array(vis, float, copy=True)
     vis[out] = np.nan
     return vis, vis_ok & ~out
@@ -303,14 +336,16 @@ def _imu_root(model: TotalCaptureModel, seq, res, root, vis_ok, foot) -> np.ndar
     net = model.root_vel if c.imu_root == "auto" else None
     st = root_steps(rel, fps, foot_rot=foot_rot, foot=foot, net=net)
     return root_trajectory(root, vis_ok, st["step"], st["height"], floor_z=c.floor_z if foot is None else foot.floor_z,
-                           blend=int(round(c.root_blend_s * fps)), close=bool(c.root_close))
+                           blend=int(round(c.root_blend_s * fps)), close=bool(c.root_close),
+                           fit_steps=bool(c.root_fit))
 
 
-def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
+def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict, cameras=None):
     """The IMU row of :func:`run_sequence` and what floor contact needs: ``(imu (T, 21, 3),
-    imu_ok (T,), foot_rot, foot, imu_rules)`` (foot_rot and foot None without floor contact;
-    ``imu_rules (T, 21, 3)``: with a bones model the joints with the rule bones, at the same
-    root as ``imu``, else None). The root is the
+    imu_ok (T,), foot_rot, foot, imu_rules, vis, vis_ok)`` (foot_rot and foot None without floor
+    contact; ``imu_rules (T, 21, 3)``: with a bones model the joints with the rule bones, at the same
+    root as ``imu``, else None; ``vis``, ``vis_ok``: the visual estimate without the frames the IMU
+    skeleton finds cut by the views, :func:`_inertial_view`). The root is the
     visual branch's Hips where it has a trustworthy estimate (``vis_ok``) and the IMUs' own
     elsewhere (:func:`_imu_root`); without a visual branch the ground truth, else the origin;
     what was done goes into ``info["imu"]``."""
@@ -331,6 +366,11 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
                                 calib_seconds=model.config.calib_seconds, bones=model.bones)
     imu = res.joints
     imu_ok = ~res.lost.all(axis=1)
+    if vis is not None and root_src == "visual branch (PVH)":
+        vis, vis_ok = _inertial_view(model, seq, cameras, vis, vis_ok, imu, info)
+        new_anchor = _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok)
+        imu = imu + (new_anchor - root)[:, None, :]
+        root = new_anchor
     foot_rot = foot = None
     if res.skeleton is not None:
         from totalcap.sim.core import conventions as cv
@@ -363,7 +403,7 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict):
     if caught:
         info["imu"]["warnings"] = [str(w.message) for w in caught]
     imu_rules = None if res.joints_rules is None else res.joints_rules + (imu - res.joints)   # imu's root
-    return imu, imu_ok, foot_rot, foot, imu_rules
+    return imu, imu_ok, foot_rot, foot, imu_rules, vis, vis_ok
 
 
 def _table_rows(model: TotalCaptureModel, vis, vis_ok, imu, imu_ok, foot_rot, foot, info: dict,

@@ -19,8 +19,9 @@ to float rounding, tested):
 
 1. a lost IMU sample holds that sensor's last valid sample (the batch run slerps
    between the valid samples around the gap, which needs the next one);
-2. a frame without a trustworthy visual estimate (no hull, or the body mostly out of the
-   rig's views: :func:`totalcap.estimator.imu_root.visual_trust`, as in the batch run) moves
+2. a frame without a trustworthy visual estimate (no hull, the body mostly out of the rig's
+   views, or the IMU skeleton placed at the visual root cut by them:
+   :func:`totalcap.estimator.imu_root.visual_trust`, as in the batch run) moves
    the IMU skeleton's root by the IMUs alone (foot contact plus the model's learned root
    velocity, :class:`totalcap.estimator.imu_root.LiveRoot`, ``EstimatorConfig.imu_root``),
    from the last trusted visual root, and blends it back onto the cameras' root when they
@@ -126,7 +127,7 @@ class LiveEstimator:
         if self.visual is not None and c.imu_root != "hold":
             net = model.root_vel if c.imu_root == "auto" else None
             self.root = LiveRoot(fps, net, foot, floor_z=c.floor_z if foot is None else foot.floor_z,
-                                 blend=int(round(c.root_blend_s * fps)))
+                                 blend=int(round(c.root_blend_s * fps)), fit_steps=bool(c.root_fit))
         self.inertial = skeleton is not None and q_ref is not None and q_ib is not None
         if self.inertial:
             if set(self.sensors) != set(TC_SENSORS):
@@ -191,20 +192,32 @@ class LiveEstimator:
                                           torch.as_tensor(root, dtype=torch.float64).reshape(1, 3), L)
         return pos[0, self._tc_idx].numpy(), bool(fresh.any())
 
-    def _visual_rows(self, rows: dict, mattes) -> tuple[bool, object]:
-        """Fill ``rows['pvh']`` (and ``'pvh_tsp'``) for one frame; ``(vis_ok, grid or None)``."""
+    def _in_view(self, vis: np.ndarray, rel: np.ndarray | None) -> bool:
+        """Whether this frame's visual estimate ``vis (21, 3)`` counts (run_sequence's tests): its
+        joints, and the IMU pose ``rel`` (about its root) placed at its root, in the rig's views."""
+        from totalcap.estimator.imu_root import visual_trust
+
+        c = self.model.config
+        if c.view_margin is None:
+            return True
+        if not visual_trust(vis[None], self.visual.cams, self._need, c.view_margin)[0][0]:
+            return False                                         # mostly out of the views
+        if c.imu_view_fraction is None or rel is None or not np.isfinite(rel).all():
+            return True
+        return bool(visual_trust((rel + vis[_HIPS])[None], self.visual.cams, self._need, c.view_margin,
+                                 fraction=c.imu_view_fraction)[0][0])  # the IMU skeleton cut by the views
+
+    def _visual_rows(self, rows: dict, mattes, rel=None) -> tuple[bool, object]:
+        """Fill ``rows['pvh']`` (and ``'pvh_tsp'``) for one frame; ``(vis_ok, grid or None)``; ``rel``:
+        this frame's IMU pose about its root, for the view test (None: none)."""
         grid = None
         vis = np.full((len(TC_JOINTS), 3), np.nan)
         if mattes is not None:
             vis = self.visual.step(mattes)
             grid = self.visual.last_grid
         vis_ok = bool(np.isfinite(vis).all())
-        if vis_ok and self.model.config.view_margin is not None:
-            from totalcap.estimator.imu_root import visual_trust
-
-            trusted, _ = visual_trust(vis[None], self.visual.cams, self._need, self.model.config.view_margin)
-            if not trusted[0]:                       # mostly out of the views: as no hull (run_sequence)
-                vis, vis_ok = np.full_like(vis, np.nan), False
+        if vis_ok and not self._in_view(vis, rel):               # as no hull (run_sequence)
+            vis, vis_ok = np.full_like(vis, np.nan), False
         rows["pvh"] = vis
         self._trusted_root = vis[_HIPS] if vis_ok else None
         if vis_ok:
@@ -214,13 +227,12 @@ class LiveEstimator:
             rows["pvh_tsp"] = _tsp_row(self.tsp_vis, self._last_vis, vis_ok, vis)
         return vis_ok, grid
 
-    def _inertial_rows(self, rows: dict, imu, valid, root) -> tuple[bool, str]:
-        """Fill ``rows['imu']`` (and ``'imu_tsp'``) for one frame; ``(imu_ok, root source)``.
-        The root is ``root`` when given, else the last visual Hips, else the origin when there
-        is no visual branch; with a visual branch but no hull yet the row is NaN."""
+    def _inertial_rows(self, rows: dict, rel, fresh: bool, root) -> tuple[bool, str]:
+        """Fill ``rows['imu']`` (and ``'imu_tsp'``) for one frame from its IMU pose ``rel`` about its
+        root (``fresh``: some sensor sent a sample); ``(imu_ok, root source)``. The root is ``root``
+        when given, else the visual or the IMU root (:class:`~totalcap.estimator.imu_root.LiveRoot`), else
+        the origin when there is no visual branch; with a visual branch but no hull yet the row is NaN."""
         imu_ok = False
-        sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
-        rel, fresh = self._imu_joints(sample, valid, np.zeros(3))     # the pose about its root
         if root is not None:
             rp, src = np.asarray(root, float).reshape(3), "given"
         elif self.root is not None:
@@ -282,10 +294,14 @@ class LiveEstimator:
         grid = None
         vis_ok = imu_ok = False
         src = ""
+        rel = fresh = None
+        if self.inertial:            # the IMU pose about its root (the view test needs it)
+            sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
+            rel, fresh = self._imu_joints(sample, valid, np.zeros(3))
         if self.visual is not None:
-            vis_ok, grid = self._visual_rows(rows, mattes)
+            vis_ok, grid = self._visual_rows(rows, mattes, rel if root is None else None)
         if self.inertial:
-            imu_ok, src = self._inertial_rows(rows, imu, valid, root)
+            imu_ok, src = self._inertial_rows(rows, rel, fresh, root)
         if rows["pvh_tsp"] is not None and rows["imu_tsp"] is not None:
             self._fused_rows(rows, vis_ok, imu_ok)
         self.frames += 1

@@ -1,13 +1,13 @@
 """The fusion when the subject leaves the rig's views: MPJPE over the frames without vision.
 
-    python scripts/out_of_view.py --work DIR [--model bundled] [--body mesh|capsules] [--json OUT.json]
+    python scripts/out_of_view.py --work DIR | --data DIR [--model bundled] [--body mesh|capsules] [--json OUT.json]
 
 1. **Test set** (``DIR/motions``, ``DIR/data``; resumable, what exists is kept): three 20 s procedural
    walks drawn over large discs (:func:`totalcap.sim.studio.motions.walking.walking`, ``area_radius``
    4–4.5 m, :data:`WALKS`), written as BVH files, then ``totalcap generate --motions DIR/motions
    --subjects 1 --first-subject 4 --resolution 320x180 --imu-noise xsens --matte-noise default --seed 0``
    (S4: an unseen body; the built-in 8-camera rig). ``generate`` centres each path's bounding box,
-   which keeps its extent: the walks leave the views near the edges of their 4.7–7.9 m paths.
+   which keeps its extent: the walks leave the views near the ends of their paths (6.2–6.7 m the long side).
 2. **Evaluation**, per sequence and over all (MPJPE mm, 21 joints, absolute and root-relative, of the
    rows ``imu``, ``fused_mean``, ``fused_dl``), over three sets of frames:
 
@@ -39,7 +39,8 @@ import numpy as np  # noqa: E402
 
 WALKS = (("walking1", 4.0, 2), ("walking2", 4.0, 5), ("walking3", 4.5, 1))
 """(name, area_radius m, seed of ``sequence_rng(seed, 'walkout')``): drawn so that each walk has
-150–250 frames with the true body mostly out of the built-in rig's views (checked in :func:`main`)."""
+frames with the true body mostly out of the built-in rig's views (on S4: 119, 199, 208 of 1199;
+:func:`main` warns when no walk has 100)."""
 SECONDS = 20.0
 ROWS = ("imu", "fused_mean", "fused_dl")
 IMU_ROOTS = ("hold", "contact", "auto")
@@ -205,7 +206,8 @@ def table(doc: dict) -> str:
              "|---|---|---:|" + "---:|" * len(ROWS)]
 
     def cells(s):
-        return " | ".join("n/a" if not s["rows"].get(r) else f"{s['rows'][r]['abs_mm']:.1f} ({s['rows'][r]['rel_mm']:.1f})"
+        rows = s["rows"]
+        return " | ".join("n/a" if not rows.get(r) else f"{rows[r]['abs_mm']:.1f} ({rows[r]['rel_mm']:.1f})"
                           for r in ROWS)
 
     parts = [*doc["sequences"].items(), ("all", doc["overall"])]

@@ -10,6 +10,7 @@ import torch
 
 from totalcap.estimator.imu_root import (
     LiveRoot,
+    StepFit,
     RootVelocityConfig,
     RootVelocityNet,
     contact_steps,
@@ -17,6 +18,7 @@ from totalcap.estimator.imu_root import (
     frame_ranges,
     heading_yaw,
     in_view,
+    joints_in_view,
     predict_root_motion,
     visual_trust,
     root_steps,
@@ -131,8 +133,8 @@ def test_before_the_first_visual_frame_the_root_runs_backwards():
     assert np.abs(out[:, :2] - root[:, :2]).max() < 1e-4
 
 
-@pytest.mark.parametrize("learned", [False, True])
-def test_live_root_is_the_batch_root_frame_by_frame(learned):
+@pytest.mark.parametrize("learned,fit", [(False, False), (True, False), (False, True), (True, True)])
+def test_live_root_is_the_batch_root_frame_by_frame(learned, fit):
     """LiveRoot (causal, one frame at a time) = root_steps + root_trajectory(close=False) from the
     first trusted frame on, over stretches without vision, a return inside the blend and a NaN pose."""
     J, root = analytic_walk(T=300, speed=1.1, yaw=0.7, seed=3)
@@ -142,22 +144,52 @@ def test_live_root_is_the_batch_root_frame_by_frame(learned):
     anchor = root + wobble * [1.0, -1.0, 0.5]             # vision a little off the truth
     trusted = np.ones(300, bool)
     trusted[:20] = False                                  # no root before the first trusted frame
-    trusted[60:130] = trusted[150:156] = trusted[165:240] = False   # 156..164: back for less than a blend
+    trusted[130:160] = trusted[170:176] = trusted[180:240] = False   # 176..179: back for less than a blend
     net = None
     if learned:
         torch.manual_seed(0)
         net = RootVelocityNet(RootVelocityConfig(window=6, hidden=16)).eval()
         torch.nn.init.normal_(net.net[-1].weight, std=0.05)     # a non-trivial velocity
     st = root_steps(rel, FPS, net=net)
-    batch = root_trajectory(anchor, trusted, st["step"], st["height"], blend=12)
-    live = LiveRoot(FPS, net, blend=12)
+    batch = root_trajectory(anchor, trusted, st["step"], st["height"], blend=12, fit_steps=fit)
+    live = LiveRoot(FPS, net, blend=12, fit_steps=fit)
     out = [live.step(rel[t], None, anchor[t] if trusted[t] else None) for t in range(300)]
     assert all(o is None for o in out[:20])
     got = np.stack(out[20:])
     assert np.abs(got - batch[20:]).max() < 1e-9
-    assert np.abs(batch[60:130, :2] - anchor[60:130, :2]).max() > 0.02     # the stretches ran on the IMUs
+    assert np.abs(batch[180:240, :2] - anchor[180:240, :2]).max() > 0.02   # the stretches ran on the IMUs
+    if fit and not learned:   # the wobbling visual root makes the correction differ from 1 (not a no-op);
+        # (the random learned velocity's steps are too short for the fit's 1 m minimum path)
+        plain = root_trajectory(anchor, trusted, st["step"], st["height"], blend=12)
+        assert np.abs(plain[130:160] - batch[130:160]).max() > 1e-4
     live.reset()
     assert live.step(rel[0], None, None) is None
+
+
+def test_step_fit_recovers_a_scale_and_a_turn_of_the_steps():
+    """IMU steps 10 % long and turned by 3 degrees; the visual root (the truth, with 5 mm noise) is
+    trusted for 10 s, then the subject leaves the views for 4 s: fitted, the stretch ends within
+    1.5 % of the distance walked of the truth (the noise), unfitted about 11 % away."""
+    T, a, b = 840, 600, 840
+    t = np.arange(T) / FPS
+    truth = np.stack([1.2 * t + 0.3 * np.sin(0.7 * t), 0.8 * np.sin(0.25 * t), np.full(T, 0.9)], 1)
+    rot = np.exp(1j * np.radians(3.0)) * 1.1
+    d = np.diff(truth[:, 0] + 1j * truth[:, 1], prepend=truth[0, 0] + 1j * truth[0, 1]) * rot
+    step = np.stack([d.real, d.imag], 1)
+    anchor = truth + np.random.default_rng(0).normal(scale=0.005, size=truth.shape)
+    trusted = np.arange(T) < a
+    walked = np.abs(np.diff(truth[a - 1:, 0] + 1j * truth[a - 1:, 1])).sum()
+    ends = {}
+    for fit in (False, True):
+        out = root_trajectory(anchor, trusted, step, np.full(T, 0.9), blend=0, fit_steps=fit)
+        ends[fit] = np.linalg.norm(out[b - 1, :2] - truth[b - 1, :2]) / walked
+    assert ends[False] > 0.09 and ends[True] < 0.015, ends
+    fit = StepFit()
+    for k in range(1, a):
+        fit.update(step[k], anchor[k, :2] - anchor[k - 1, :2])
+    c = fit.factor()
+    assert abs(c) == pytest.approx(1 / 1.1, rel=0.01) and np.degrees(np.angle(c)) == pytest.approx(-3.0, abs=0.3)
+    assert StepFit().factor() == 1                        # nothing seen: no correction
 
 
 def test_heading_of_the_hip_line():
@@ -198,6 +230,35 @@ def test_in_view_and_frame_ranges():
     trusted, partly = visual_trust(K, cams, 6)
     assert trusted.tolist() == [True, True, False, False] and partly.tolist() == [False, True, True, True]
     assert frame_ranges(np.zeros(3, bool)) == []
+
+
+def test_the_imu_skeleton_finds_a_hull_cut_by_the_views():
+    """A body walking out of the ring: the CNN's joints of a cut hull are drawn inwards (here: the
+    true pose shrunk to 40 % about its root), so they stay in view; the IMU skeleton placed at the
+    visual root keeps its limbs. Oracle: joints_in_view of the true skeleton."""
+    from types import SimpleNamespace
+
+    from totalcap.estimator.model import EstimatorConfig, _inertial_view
+    from totalcap.sim.studio.rig import default_rig
+
+    cams = default_rig()
+    J, _ = analytic_walk(T=2, yaw=0.0)
+    pose = J[0] - J[0, :1]
+    xs = np.linspace(0.0, 4.0, 81)
+    true = pose[None] + np.stack([xs, np.zeros_like(xs), np.full_like(xs, 0.9)], 1)[:, None]
+    shrunk = 0.4 * pose[None] + true[:, :1]
+    seq = SimpleNamespace(cameras=cams, matte_paths={c.name: None for c in cams})
+    info, kept = {}, {}
+    for frac, name in ((1.0, "all"), (0.5, "half")):
+        model = TotalCaptureModel(None, None, None, None, EstimatorConfig(imu_view_fraction=frac))
+        vis, ok = _inertial_view(model, seq, None, shrunk, np.ones(len(xs), bool), true, info)
+        inside = joints_in_view(true, cams, 6)
+        expect = inside.all(1) if name == "all" else inside[:, 0] & (inside.mean(1) >= 0.5)
+        assert ok.tolist() == expect.tolist()
+        assert np.isnan(vis[~ok]).all() and (vis[ok] == shrunk[ok]).all()
+        assert (~ok).sum() == info["visual_frames_cut_by_the_views"] > 0
+        kept[name] = ok.sum()
+    assert visual_trust(shrunk, cams, 6)[0].sum() > kept["all"]       # the shrunk joints alone miss some
 
 
 def test_model_round_trip_with_the_root_velocity(tmp_path):
