@@ -1,6 +1,7 @@
 """Test set-up shared by every folder.
 
 - ``import totalcap.sim`` first, so MuJoCo picks the headless EGL backend (MUJOCO_GL default).
+- ``load_script(name)``: a script of ``scripts/`` imported as a module (the scripts' tests).
 - The real data (``../shared/data``: ``bvh/``, ``imu/``) through one fixture, ``shared_data``,
   and one parameter, ``shared_bvh`` (every real BVH file): a test that needs them is skipped,
   with the missing path in the reason, when they are absent; a missing file inside a present
@@ -19,6 +20,19 @@ torch.set_num_threads(1)
 
 # tests/conftest.py -> the repository -> its parent, beside which ../shared lives
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def load_script(name: str):
+    """``scripts/<name>.py`` imported as a module named ``name``."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def _absent(path: Path) -> str:

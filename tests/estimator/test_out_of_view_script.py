@@ -1,21 +1,15 @@
 """``scripts/out_of_view.py``: its walks leave the built-in rig's views, its means are frame-weighted,
 and it fails with one line on a missing model or folder (``pytest -q tests/estimator/test_out_of_view_script.py``,
 ~20 s)."""
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "out_of_view.py"
+from tests.conftest import load_script
 
 
 @pytest.fixture(scope="module")
 def oov():
-    spec = importlib.util.spec_from_file_location("out_of_view", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("out_of_view")
 
 
 def test_walks_leave_the_views(oov, tmp_path):

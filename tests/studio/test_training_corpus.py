@@ -2,13 +2,13 @@
 augmented copies written as BVH that generate plans, sources.json with each source's licence
 and each file's augmentation, the same bytes for the same seed, NC/ND and unlisted sources
 refused; and (slow) three HDM05 clips when /work/corpus/hdm05 is there."""
-import importlib.util
 import json
 import shutil
 from pathlib import Path
 
 import pytest
 
+from tests.conftest import load_script
 from tests.formats.test_asf_amc import _write_cmu
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "make_training_corpus.py"
@@ -17,10 +17,7 @@ HDM05 = Path("/work/corpus/hdm05")
 
 @pytest.fixture(scope="module")
 def mtc():
-    spec = importlib.util.spec_from_file_location("make_training_corpus", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("make_training_corpus")
 
 
 def _corpus(root: Path, licence: str = "CC-BY-SA-3.0", frames: int = 48) -> tuple[Path, Path]:
