@@ -6,7 +6,11 @@ column is taken over at the bottom.
         "capsule test=W/eval_test_proc_capsules.json" [--rel] [--targets]
 
 ``--targets`` adds, per column, whether Fused-DL is at least 20 % better than both single-modality
-TSP rows (issue 25's criterion).
+TSP rows (issue 25's criterion). ``--groups seen=S1,S2,S3 unseen=S4,S5`` splits one file into a
+column per group and sequence name (the mean of those subjects' sequences) and the file's mean,
+as in the README's table:
+
+    .venv/bin/python scripts/eval_table.py "T=W/eval_test_proc_mesh.json" --groups seen=S1,S2,S3 unseen=S4,S5
 """
 from __future__ import annotations
 
@@ -58,13 +62,41 @@ def table(cols: list[tuple[str, dict]], rel: bool = False, targets: bool = False
     return "\n".join(out)
 
 
+def grouped(doc: dict, groups: list[str]) -> str:
+    """The rows of one evaluate JSON, a column per ``group`` × sequence name (the mean over its
+    subjects' sequences), then the file's mean."""
+    seqs = doc.get("sequences", {})
+    spec = [(g, set(subs.split(","))) for g, _, subs in (x.partition("=") for x in groups)]
+    names = sorted({k.split("/", 1)[1] for k in seqs})
+    cols = [(g, subs, n) for g, subs in spec for n in names
+            if any(k.split("/")[0] in subs and k.endswith("/" + n) for k in seqs)]
+    out = ["| Approach | " + " | ".join(f"{g} {n}" for g, _, n in cols) + " | Mean |", "|---|" + "---:|" * (len(cols) + 1)]
+    for r in ROWS:
+        row = doc["mpjpe_mm"].get(r)
+        if row is None:
+            continue
+        cells = []
+        for g, subs, n in cols:
+            vals = [v for k, v in row["per_sequence"].items() if k.split("/")[0] in subs and k.endswith("/" + n)]
+            cells.append(f"{sum(vals) / len(vals):.1f}" if vals else "–")
+        out.append(f"| {ROW_TITLES.get(r, r)} | " + " | ".join(cells) + f" | {row['mean']:.1f} |")
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("columns", nargs="+", metavar="LABEL=EVAL.json")
     ap.add_argument("--rel", action="store_true", help="root-relative MPJPE in parentheses")
     ap.add_argument("--targets", action="store_true", help="Fused-DL's gain over the best TSP row")
+    ap.add_argument("--groups", nargs="+", metavar="NAME=S1,S2", help="one file: a column per group × sequence")
     a = ap.parse_args(argv)
-    print(table([_load(s) for s in a.columns], a.rel, a.targets))
+    cols = [_load(s) for s in a.columns]
+    if a.groups:
+        if len(cols) != 1:
+            sys.exit("error: --groups takes one evaluate JSON")
+        print(grouped(cols[0][1], a.groups))
+        return 0
+    print(table(cols, a.rel, a.targets))
     return 0
 
 
