@@ -4,20 +4,23 @@
 # its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
 #   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
 # Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
-# Stages: split corpus train-procedural train-corpus train test evaluate
+# Stages: split corpus train-procedural train-corpus train test evaluate (every evaluation is skipped when its
+# JSON exists; the cross table's capsule-trained model is the bundled model before this retraining)
 # Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
 # (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
 # clip and its augmented copy go to different bodies); the held-out clips likewise on S60 and S61.
 # The corpus: the HDM05 subset of the GitHub repository zhangchi8620/JointLearning-HDM05 (its test/
 # and train/ folders: ASF/AMC, 120 Hz, actors bd bk dg mm tr), unpacked under $HDM05 (default
 # /work/corpus/hdm05). Actors bd, bk and dg train; mm and tr are held out for the held-out-motion
-# table. The Bandai clips of ../shared/data (CC BY-NC) are never used for training.
+# table. The clips of ../shared/data/bvh (Bandai CC BY-NC, CMU) are never used for training; they are a
+# second held-out test (other exporters), on S62-S63.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/totalcap_v2}
 shift || true
 STAGES=${*:-split corpus train-procedural train-corpus train test evaluate}
 HDM05=${HDM05:-/work/corpus/hdm05}
+SHARED_BVH=${SHARED_BVH:-../shared/data/bvh}
 T=.venv/bin/totalcap
 PY=.venv/bin/python
 TRAIN_SEQS=rom1,rom2,rom3,walking1,walking3,freestyle1,freestyle2,acting1,acting2
@@ -80,17 +83,27 @@ for stage in $STAGES; do
                 $T generate --motions "$W/heldout_halves/$k" --subjects 1 --first-subject $((60 + k)) --max-frames 600 \
                     --body $body $P --out "$W/test_mocap_${body}_$k"
             done
+            if [ -d "$SHARED_BVH" ]; then   # other exporters' clips (CC BY-NC: tests only), two more unseen bodies
+                $T generate --motions "$SHARED_BVH" --subjects 2 --first-subject 62 --max-frames 600 \
+                    --body $body $P --out "$W/test_shared_$body"
+            fi
         done ;;
     train)
         $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model" \
             --config scripts/bundled_v2_config.json --cnn-init bundled
         $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model" ;;
-    evaluate)
-        for body in mesh capsules; do
-            $T evaluate --data "$W/test_proc_$body" --model "$W/model" --split all --json "$W/eval_test_proc_$body.json"
-            $T evaluate --data "$W/test_mocap_${body}_0" "$W/test_mocap_${body}_1" --model "$W/model" --split all \
-                --json "$W/eval_test_mocap_$body.json"
-        done ;;
+    evaluate)   # the new model and, for the cross table, the previous bundled one (capsule-trained)
+        for m in model v1; do
+            M="$W/model"
+            if [ $m = v1 ]; then M="$W/model_v1"; [ -f "$M/model.pt" ] || { mkdir -p "$M"; git show 9952a2d:humanoid_models/bundled/model.pt > "$M/model.pt"; }; fi
+            for body in mesh capsules; do
+                ev() { local out="$W/eval_${m}_$1_$body.json"; shift; [ -f "$out" ] || $T evaluate --data "$@" --model "$M" --split all --json "$out"; }
+                ev test_proc "$W/test_proc_$body"
+                ev test_mocap "$W/test_mocap_${body}_0" "$W/test_mocap_${body}_1"
+                [ ! -d "$W/test_shared_$body" ] || ev test_shared "$W/test_shared_$body"
+            done
+        done
+        $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
     *) echo "unknown stage $stage" >&2; exit 2 ;;
     esac
 done
