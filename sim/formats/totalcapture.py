@@ -244,19 +244,69 @@ def detect_gt_ori_convention(q_file: np.ndarray, frames: int = 60, skeleton=None
     return None, scores
 
 
+def gt_ori_fk_agreement(q_file: np.ndarray, gt_pos: np.ndarray, convention: str, skeleton=None,
+                        step: int = 10) -> float:
+    """How well ``q_file (T, 21, 4)`` (w x y z, Vicon), read as ``convention``, turns each bone's rest
+    direction to its child (the rest pose of ``skeleton``, default :func:`totalcap.sim.core.topology.tc_skeleton`)
+    onto the direction to that child in ``gt_pos (T, 21, 3)`` (metres, internal): the median over
+    every ``step``-th frame and the bones with a child of the cosine between them. About 1 in the
+    right convention whatever the pose, far less in the other (their bone frames differ by ~90°)."""
+    from totalcap.sim.core.topology import tc_skeleton
+
+    sk = skeleton or tc_skeleton()
+    rest = sk.rest_positions()
+    pairs = [(TC_JOINTS.index(b), TC_JOINTS.index(c), sk.index(b), sk.index(c))
+             for b, (_, c) in _REST_CHILD_AXIS.items() if c is not None]
+    T = min(len(q_file), len(gt_pos))
+    G = gt_ori_to_internal(np.asarray(q_file, float)[:T:step], convention, skeleton)
+    P = np.asarray(gt_pos, float)[:T:step]
+    cos = []
+    for jb, jc, kb, kc in pairs:
+        d = rest[kc] - rest[kb]
+        pred = cv.quat_rotate(G[:, jb], d / np.linalg.norm(d))
+        act = P[:, jc] - P[:, jb]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos.append(np.sum(pred * act, -1) / np.linalg.norm(act, axis=-1))
+    c = np.concatenate(cos) if cos else np.zeros(0)
+    c = c[np.isfinite(c)]
+    return float(np.median(c)) if c.size else float("nan")
+
+
+def detect_gt_ori_convention_from_positions(q_file: np.ndarray, gt_pos: np.ndarray,
+                                            skeleton=None) -> tuple[str | None, dict]:
+    """The convention under which ``q_file`` agrees with the joint positions ``gt_pos`` (any pose:
+    :func:`gt_ori_fk_agreement` ≥ 0.9 while the other's is below 0.7). Returns ``(convention or None,
+    {convention: agreement})``."""
+    scores = {c: round(gt_ori_fk_agreement(q_file, gt_pos, c, skeleton), 3) for c in GT_ORI_CONVENTIONS}
+    a, b = GT_ORI_CONVENTIONS
+    for c, o in ((a, b), (b, a)):
+        if scores[c] >= 0.9 and not scores[o] >= 0.7:
+            return c, scores
+    return None, scores
+
+
 def resolve_gt_ori_convention(q_file: np.ndarray, path, convention: str = "auto", expected: str | None = None,
-                              frames: int = 60, skeleton=None) -> str:
+                              frames: int = 60, skeleton=None, gt_pos: np.ndarray | None = None) -> str:
     """The convention to read ``q_file`` (from ``path``) with, warning when the file does not look like it.
 
     ``convention``: ``'auto'`` (what :func:`detect_gt_ori_convention` finds; when it finds nothing
     clear, ``expected`` (the manifest's) or :data:`DEFAULT_GT_ORI_CONVENTION`) or a name of
     :data:`GT_ORI_CONVENTIONS` (used as given). A warning names the file when the detected convention
-    differs from ``expected`` or from the one given, and when ``'auto'`` finds nothing clear."""
+    differs from ``expected`` or from the one given, and when ``'auto'`` finds nothing clear. When the
+    first frames are not a standing pose and the joint positions ``gt_pos`` are given, the convention
+    under which the bones point at their children (:func:`detect_gt_ori_convention_from_positions`)."""
     convention = _check_convention(convention, allow_auto=True)
     found, scores = detect_gt_ori_convention(q_file, frames, skeleton)
     what = (f"its first {min(int(frames), len(q_file))} frames stand upright as {found!r}" if found else
             f"its first {min(int(frames), len(q_file))} frames fit no convention clearly")
     what += f" (uprightness {', '.join(f'{k} {v:g}' for k, v in scores.items())})"
+    if found is None and gt_pos is not None:
+        found, agree = detect_gt_ori_convention_from_positions(q_file, gt_pos, skeleton)
+        what += (f"; its bones point at their children in gt_skel_gbl_pos.txt as {found!r}" if found else
+                 "; nor do its bones point at their children in gt_skel_gbl_pos.txt clearly")
+        what += f" (agreement {', '.join(f'{k} {v:g}' for k, v in agree.items())})"
+        if found is not None and (convention == "auto" and (expected is None or found == expected)):
+            return found
     if convention != "auto":
         if found is not None and found != convention:
             warnings.warn(f"{path}: bone-frame convention: {what}; read as {convention!r} as asked", stacklevel=3)
@@ -457,8 +507,9 @@ def read_gt_ori(path: str | os.PathLike, quat_order: str = DEFAULT_QUAT_ORDER, c
     return _read_gt_ori(path, quat_order, convention, expected, skeleton)[0]
 
 
-def _read_gt_ori(path, quat_order, convention, expected, skeleton, fps: float = 60.0):
-    """:func:`read_gt_ori` -> ``(quat, the convention it was read in)``."""
+def _read_gt_ori(path, quat_order, convention, expected, skeleton, fps: float = 60.0, gt_pos=None):
+    """:func:`read_gt_ori` -> ``(quat, the convention it was read in)``; ``gt_pos``: the sequence's joint
+    positions (internal), for the convention's detection when its first frames are not a standing pose."""
     path = Path(path)
     q = _read_gt(path, 4, "quaternion")
     if _check_order(quat_order) == "xyzw":
@@ -469,7 +520,7 @@ def _read_gt_ori(path, quat_order, convention, expected, skeleton, fps: float = 
         t, j = (int(a[0]) for a in np.nonzero(np.abs(n - 1.0) > 1e-3))
         raise FormatError(path, t + 2, f"quaternion of {TC_JOINTS[j]}: norm {n[t, j]:.4f}, not a unit quaternion")
     q = q / n[..., None]
-    conv = resolve_gt_ori_convention(q, path, convention, expected, int(round(fps)), skeleton)
+    conv = resolve_gt_ori_convention(q, path, convention, expected, int(round(fps)), skeleton, gt_pos)
     return gt_ori_to_internal(q, conv, skeleton), conv
 
 
@@ -1043,7 +1094,7 @@ def read_sequence_files(root: str | os.PathLike, subject: str, seq: str, *, quat
     expected = manifest_gt_ori_convention(manifest)
     gt_ori = None
     if "gt_ori" in f:
-        gt_ori, convention = _read_gt_ori(f["gt_ori"], quat_order, convention, expected, None, fps)
+        gt_ori, convention = _read_gt_ori(f["gt_ori"], quat_order, convention, expected, None, fps, gt_pos)
     elif convention == "auto":
         convention = expected or DEFAULT_GT_ORI_CONVENTION
     sensors = f.get("sensors_aux") or f.get("sensors_xsens") or f.get("sensors_other")

@@ -113,6 +113,43 @@ def test_detection_and_its_warnings(tmp_path):
         tc.read_gt_ori(tmp_path / "r" / "gt_skel_gbl_ori.txt", expected="tc-solved")
 
 
+def _lying_motion(T=120, seed=3):
+    """``(global rotations (T, 21, 4), positions (T, 21, 3))`` of the default skeleton lying on its back
+    (turned 90° about the internal Y axis) and moving its joints by up to 0.5 rad: no standing pose."""
+    from totalcap.sim.core.skeleton import forward_kinematics
+
+    sk = tc_skeleton()
+    rng = np.random.default_rng(seed)
+    t = np.arange(T)[:, None, None] / 60.0
+    local = cv.rotvec_to_quat(0.5 * np.sin(2 * np.pi * rng.uniform(0.2, 1.0, (1, len(sk.names), 3)) * t
+                                           + rng.uniform(0, 6.3, (1, len(sk.names), 3))))
+    local[:, 0] = cv.quat_mul(cv.axis_angle_to_quat(np.array([0.0, 1, 0]), np.array(-np.pi / 2)), local[:, 0])
+    pos, glob = forward_kinematics(sk, np.tile([0.0, 0, 0.2], (T, 1)), local)
+    idx = [sk.index(n) for n in TC_JOINTS]
+    return glob[:, idx], pos[:, idx]
+
+
+@pytest.mark.parametrize("convention", tc.GT_ORI_CONVENTIONS)
+def test_detection_from_the_positions_when_nobody_stands(tmp_path, convention):
+    """A recording that starts lying down: the first frames stand no bone upright, but the bone
+    rotations read in the right convention turn each rest bone onto the direction to its child in
+    gt_skel_gbl_pos.txt (cosine 1.0; the other convention far below), so the reader picks it."""
+    G, P = _lying_motion()
+    q = tc.gt_ori_from_internal(G, convention)
+    assert tc.detect_gt_ori_convention(q)[0] is None                     # not upright: the first test fails
+    found, agree = tc.detect_gt_ori_convention_from_positions(q, P)
+    other = next(c for c in tc.GT_ORI_CONVENTIONS if c != convention)
+    assert found == convention and agree[convention] > 0.999 and agree[other] < 0.5, agree
+    folder = tmp_path / "S1" / "acting1"
+    tc.write_ground_truth(folder, P, G, convention=convention)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                                   # decided: no warning
+        seq = tc.read_sequence_files(tmp_path, "S1", "acting1")
+    assert seq.gt_ori_convention == convention and np.max(cv.quat_angle(seq.gt_ori, G)) < 1e-6
+    with pytest.warns(UserWarning, match="point at their children.*read as"):   # a manifest saying otherwise
+        tc.resolve_gt_ori_convention(q, "f.txt", expected=other, gt_pos=P)
+
+
 def _dataset(tmp_path, convention, manifest):
     """A one-sequence dataset: a T-pose then motion, IMUs with mounts, calibration files written in
     ``convention`` with R_bone_file = R_ref R_imu R_ibᵀ."""
