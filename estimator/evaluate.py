@@ -64,6 +64,15 @@ def parse_cameras(spec: str | None, available: list[str]) -> list[str] | None:
     return names
 
 
+def _sequence_cameras(seq, cameras) -> list[str] | None:
+    """The camera names ``evaluate``'s ``cameras`` picks on ``seq`` (None: all, or no cameras)."""
+    if not seq.cameras:
+        return None
+    if callable(cameras):                              # per sequence: its own rig (a random-rig dataset)
+        return list(cameras(seq.cameras))
+    return parse_cameras(cameras, [c.name for c in seq.cameras])
+
+
 IMU_ROWS = ("imu", "imu_tsp", "fused_mean", "fused_dl")
 """The rows that rest on the inertial branch's calibration (and take the IMUs' root without vision)."""
 FUSED_ROWS = ("fused_mean", "fused_dl")
@@ -231,13 +240,7 @@ def evaluate(root, model: TotalCaptureModel | str = "bundled", *, cameras=None, 
     for r in roots:
         for ref in select_sequences(r, split, subjects):
             seq = load_clean_sequence(r, ref.subject, ref.seq, align=align, gt_ori_convention=gt_ori_convention)
-            names = [c.name for c in (seq.cameras or [])]
-            if not seq.cameras:
-                cams = None
-            elif callable(cameras):                     # per sequence: its own rig (a random-rig dataset)
-                cams = list(cameras(seq.cameras))
-            else:
-                cams = parse_cameras(cameras, names)
+            cams = _sequence_cameras(seq, cameras)
             cache = PVHCache(Path(r) / ".pvh_cache")
             out, *refused = run_with_fallback(
                 lambda m, s: run_sequence(m, s, cameras=cams, cache=cache, progress=progress), model, seq)

@@ -340,6 +340,16 @@ def _imu_root(model: TotalCaptureModel, seq, res, root, vis_ok, foot) -> np.ndar
                            fit_steps=bool(c.root_fit))
 
 
+def _first_root(seq, vis, vis_ok) -> tuple[np.ndarray | None, str]:
+    """The IMU skeleton's root before the IMU root: the visual Hips (held over frames without), else
+    the ground truth's, else None (the origin); and where it came from."""
+    if vis is not None and vis_ok.any():
+        return _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok), "visual branch (PVH)"
+    if seq.gt_pos is not None:
+        return np.asarray(seq.gt_pos, float)[:, 0], "ground truth (no visual branch)"
+    return None, "origin (no visual branch, no ground truth)"
+
+
 def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict, cameras=None):
     """The IMU row of :func:`run_sequence` and what floor contact needs: ``(imu (T, 21, 3),
     imu_ok (T,), foot_rot, foot, imu_rules, vis, vis_ok)`` (foot_rot and foot None without floor
@@ -351,15 +361,7 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict, cam
     what was done goes into ``info["imu"]``."""
     from totalcap.estimator.inertial import estimate_sequence
 
-    if vis is not None and vis_ok.any():
-        root = _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok)
-        root_src = "visual branch (PVH)"
-    elif seq.gt_pos is not None:
-        root = np.asarray(seq.gt_pos, float)[:, 0]
-        root_src = "ground truth (no visual branch)"
-    else:
-        root = None
-        root_src = "origin (no visual branch, no ground truth)"
+    root, root_src = _first_root(seq, vis, vis_ok)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = estimate_sequence(seq, root=root, calibration=model.config.calibration,
