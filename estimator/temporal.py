@@ -9,6 +9,10 @@ Representation: joints are given in metres, ``(T, J, 3)``. The network works on
 positions relative to the current frame's root estimate (so it learns pose
 dynamics, not where the subject is in the room), predicts a residual correction
 of the current frame, and adds the root back: translation invariant by design.
+With ``heading`` the window is also turned about Z into the current frame's heading
+frame (its hip line across, facing +X) and the correction turned back: invariant to
+which way the subject faces as well, so a motion facing a way the training data
+rarely did is refined like any other.
 """
 from __future__ import annotations
 
@@ -17,6 +21,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 from torch import nn
+
+from totalcap.sim.core.topology import TC_JOINTS
 
 
 @dataclass
@@ -28,6 +34,7 @@ class TSPConfig:
     hidden: int = 256
     layers: int = 2
     dropout: float = 0.0
+    heading: bool = False    # turn each window into its current frame's heading frame (a model file without it: off)
 
 
 class TSP(nn.Module):
@@ -50,13 +57,38 @@ class TSP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         B, W, J, _ = x.shape
         root = x[:, -1:, :1, :]                      # current frame's root estimate (B,1,1,3)
-        rel = (x - root).reshape(B, W, J * 3)
-        h, _ = self.lstm(rel)
+        rel = x - root
+        if self.cfg.heading:
+            c, s = _heading(x[:, -1])
+            rel = _turn(rel, c[:, None, None], -s[:, None, None])   # into the heading frame
+        h, _ = self.lstm(rel.reshape(B, W, J * 3))
         delta = self.head(h[:, -1]).reshape(B, J, 3)
+        if self.cfg.heading:
+            delta = _turn(delta, c[:, None], s[:, None])              # back into the world
         return x[:, -1] + delta
 
     def config_dict(self) -> dict:
         return asdict(self.cfg)
+
+
+_LHIP, _RHIP = TC_JOINTS.index("LeftUpLeg"), TC_JOINTS.index("RightUpLeg")
+
+
+def _heading(frame: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(cos, sin)`` of each frame's heading ``(B,)`` from ``frame (B, J, 3)``: the direction
+    ``left × up`` of its hip line (LeftUpLeg − RightUpLeg); 0 rad for a degenerate line."""
+    left = frame[:, _LHIP] - frame[:, _RHIP]
+    fx, fy = left[:, 1], -left[:, 0]
+    n = torch.sqrt(fx * fx + fy * fy)
+    ok = n > 1e-9
+    safe = torch.where(ok, n, torch.ones_like(n))
+    return torch.where(ok, fx / safe, torch.ones_like(n)), torch.where(ok, fy / safe, torch.zeros_like(n))
+
+
+def _turn(v: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """``v (..., 3)`` turned about Z by the angle of ``(c, s)`` (broadcast over ``v``'s leading axes)."""
+    x, y = v[..., 0], v[..., 1]
+    return torch.stack([c * x - s * y, s * x + c * y, v[..., 2]], -1)
 
 
 def windows(seq: np.ndarray | torch.Tensor, window: int) -> torch.Tensor:

@@ -74,6 +74,7 @@ class TrainingConfig:
     tsp_hidden: int = 256
     tsp_layers: int = 2
     tsp_epochs: int = 30
+    tsp_heading: bool = True      # the LSTMs work in each window's heading frame (estimator.temporal)
     tsp_batch: int = 256
     tsp_lr: float = 1e-3
     fusion_hidden: int = 256
@@ -418,7 +419,8 @@ def _tsp_data(est, key, window):
 def _tsp_stage(tr: Trainer, name: str, X, Y) -> TSP:
     cfg = tr.cfg
     torch.manual_seed(cfg.seed + (1 if name == "tsp_vis" else 2))
-    net = TSP(TSPConfig(window=cfg.tsp_window, hidden=cfg.tsp_hidden, layers=cfg.tsp_layers)).to(tr.device)
+    net = TSP(TSPConfig(window=cfg.tsp_window, hidden=cfg.tsp_hidden, layers=cfg.tsp_layers,
+                        heading=cfg.tsp_heading)).to(tr.device)
     dev = tr.device
 
     def loss_fn(model, idx, gen):

@@ -220,3 +220,25 @@ def test_reliability_context_is_causal_and_streams():
     m = FusionLayer(FusionConfig(hidden=8, context=0.5))
     with pytest.raises(ValueError, match="context"):
         m(torch.zeros(2, 21, 3), torch.zeros(2, 21, 3))
+
+
+def test_heading_tsp_is_invariant_to_the_facing_direction():
+    """With ``heading`` the LSTM sees each window in its current frame's heading frame: the same motion
+    turned about Z by any angle (and moved) is refined into the same motion turned and moved."""
+    torch.manual_seed(0)
+    m = TSP(TSPConfig(hidden=16, layers=1, heading=True)).eval()
+    torch.nn.init.normal_(m.head.weight, std=0.05)            # a non-trivial correction
+    plain = TSP(TSPConfig(hidden=16, layers=1)).eval()
+    plain.load_state_dict(m.state_dict())
+    seq = _smooth_poses(np.random.default_rng(2), 40)
+    seq[:, 18] = seq[:, 0] + [0.0, 0.1, 0.0]                  # LeftUpLeg left of the root: facing +X
+    seq[:, 15] = seq[:, 0] - [0.0, 0.1, 0.0]
+    a = 1.1
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    moved = seq @ R.T + [0.4, -0.2, 0.0]
+    out, out_m = apply_tsp(m, seq), apply_tsp(m, moved)
+    np.testing.assert_allclose(out_m, out @ R.T + [0.4, -0.2, 0.0], atol=1e-5)
+    assert np.abs(apply_tsp(plain, moved) - (apply_tsp(plain, seq) @ R.T + [0.4, -0.2, 0.0])).max() > 1e-3
+    np.testing.assert_allclose(apply_tsp(plain, seq), out, atol=1e-5)      # facing +X: the same net
+    s = StreamingTSP(m)
+    np.testing.assert_allclose(np.stack([s.push(f) for f in moved]), out_m, atol=1e-5)
