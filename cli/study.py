@@ -222,13 +222,18 @@ class _SplitEngine:
 def generate_noise_dataset(data, what: str, factor: float, out, *, split: str = "test",
                            max_frames: int | None = None, progress: bool = True, log=print) -> Path:
     """The dataset ``data`` regenerated at ``factor`` x the base noise of ``what`` (only the
-    ``split``'s sequences), in ``out``; returns ``data`` itself when the config is ``data``'s own."""
+    ``split``'s sequences), in ``out``; returns ``data`` itself when the config is ``data``'s own. A
+    dataset drawn with ``--noise-scale`` is regenerated without it (every sequence at the level)."""
     from totalcap.sim.studio.generate import generate
     from totalcap.sim.core.topology import TEST_SEQUENCES
 
     cfg, man = dataset_generate_config(data, out)
     name, model = scaled_preset(what, factor)
     cfg = replace(cfg, **{"imu_noise" if what == "imu-noise" else "matte_noise": name})
+    if cfg.noise_scale is not None:         # a level is the preset times its factor, not a random draw of it
+        log(f"{what} x{factor:g}: {data} scales its noise per sequence ({cfg.noise_scale[0]:g}:{cfg.noise_scale[1]:g}); "
+            "the study's levels are the preset times the factor, every sequence alike")
+        cfg = replace(cfg, noise_scale=None)
     if max_frames is not None:
         cfg = replace(cfg, max_frames=int(max_frames) if cfg.max_frames is None else min(cfg.max_frames, max_frames))
     if cfg.digest() == man.get("config_sha256"):

@@ -238,6 +238,29 @@ def _manifest(root):
     return json.loads((root / "manifest.json").read_text())
 
 
+def test_noise_levels_of_a_noise_scaled_dataset_are_the_preset_times_the_factor(tiny_dataset, tmp_path):
+    """A dataset drawn with --noise-scale (a random factor per sequence): the noise study's level k is
+    k x the preset on every sequence, the per-sequence draw dropped (said in the log)."""
+    import shutil
+
+    from totalcap.cli.study import generate_noise_dataset
+    from totalcap.sim.studio.generate import GenerateConfig, generate
+
+    motions = tmp_path / "motions"
+    motions.mkdir()
+    shutil.copy(tiny_dataset.parent / "motions" / "walk_2.bvh", motions / "walk_2.bvh")
+    data = tmp_path / "data"
+    generate(GenerateConfig(motions=(str(motions),), out=str(data), subjects=1, resolution=(64, 36), seed=2,
+                            max_frames=30, body="capsules", noise_scale=(0.0, 4.0)), progress=False)
+    assert _manifest(data)["shards"]["S1/walking1"]["studio"]["imu_noise_scale"] != 2.0
+    logs = []
+    out = generate_noise_dataset(data, "imu-noise", 2.0, tmp_path / "x2", split="all", progress=False,
+                                 log=logs.append)
+    man = _manifest(out)
+    assert man["config"].get("noise_scale") is None and man["config"]["imu_noise"] == "xsens*2"
+    assert any("every sequence alike" in l for l in logs)
+
+
 @pytest.mark.slow
 def test_noise_studies(tiny_dataset, tiny_model, tmp_path):
     out = tmp_path / "study"
