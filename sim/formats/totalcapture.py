@@ -292,21 +292,23 @@ def resolve_gt_ori_convention(q_file: np.ndarray, path, convention: str = "auto"
     ``convention``: ``'auto'`` (what :func:`detect_gt_ori_convention` finds; when it finds nothing
     clear, ``expected`` (the manifest's) or :data:`DEFAULT_GT_ORI_CONVENTION`) or a name of
     :data:`GT_ORI_CONVENTIONS` (used as given). A warning names the file when the detected convention
-    differs from ``expected`` or from the one given, and when ``'auto'`` finds nothing clear. When the
-    first frames are not a standing pose and the joint positions ``gt_pos`` are given, the convention
-    under which the bones point at their children (:func:`detect_gt_ori_convention_from_positions`)."""
+    differs from ``expected`` or from the one given, and when ``'auto'`` finds nothing clear. With the
+    joint positions ``gt_pos``, the convention under which the bones point at their children decides
+    when it is clear (:func:`detect_gt_ori_convention_from_positions`: any pose; the first frames'
+    uprightness assumes a standing start, and a take starting lying down reads upright in the wrong
+    convention)."""
     convention = _check_convention(convention, allow_auto=True)
     found, scores = detect_gt_ori_convention(q_file, frames, skeleton)
     what = (f"its first {min(int(frames), len(q_file))} frames stand upright as {found!r}" if found else
             f"its first {min(int(frames), len(q_file))} frames fit no convention clearly")
     what += f" (uprightness {', '.join(f'{k} {v:g}' for k, v in scores.items())})"
-    if found is None and gt_pos is not None:
-        found, agree = detect_gt_ori_convention_from_positions(q_file, gt_pos, skeleton)
-        what += (f"; its bones point at their children in gt_skel_gbl_pos.txt as {found!r}" if found else
-                 "; nor do its bones point at their children in gt_skel_gbl_pos.txt clearly")
-        what += f" (agreement {', '.join(f'{k} {v:g}' for k, v in agree.items())})"
-        if found is not None and (convention == "auto" and (expected is None or found == expected)):
-            return found
+    if gt_pos is not None:
+        by_pos, agree = detect_gt_ori_convention_from_positions(q_file, gt_pos, skeleton)
+        how = f"(agreement {', '.join(f'{k} {v:g}' for k, v in agree.items())})"
+        if by_pos is not None:
+            found, what = by_pos, f"its bones point at their children in gt_skel_gbl_pos.txt as {by_pos!r} {how}"
+        else:
+            what += f"; nor do its bones point at their children in gt_skel_gbl_pos.txt clearly {how}"
     if convention != "auto":
         if found is not None and found != convention:
             warnings.warn(f"{path}: bone-frame convention: {what}; read as {convention!r} as asked", stacklevel=3)

@@ -114,8 +114,9 @@ def test_detection_and_its_warnings(tmp_path):
 
 
 def _lying_motion(T=120, seed=3):
-    """``(global rotations (T, 21, 4), positions (T, 21, 3))`` of the default skeleton lying on its back
-    (turned 90° about the internal Y axis) and moving its joints by up to 0.5 rad: no standing pose."""
+    """``(global rotations (T, 21, 4), positions (T, 21, 3))`` of the default skeleton lying down
+    (turned 90° about the internal Y axis) and moving its joints by up to 0.5 rad: no standing pose
+    (and read in 'rest-identity', a 'tc-solved' file of it stands upright)."""
     from totalcap.sim.core.skeleton import forward_kinematics
 
     sk = tc_skeleton()
@@ -123,7 +124,7 @@ def _lying_motion(T=120, seed=3):
     t = np.arange(T)[:, None, None] / 60.0
     local = cv.rotvec_to_quat(0.5 * np.sin(2 * np.pi * rng.uniform(0.2, 1.0, (1, len(sk.names), 3)) * t
                                            + rng.uniform(0, 6.3, (1, len(sk.names), 3))))
-    local[:, 0] = cv.quat_mul(cv.axis_angle_to_quat(np.array([0.0, 1, 0]), np.array(-np.pi / 2)), local[:, 0])
+    local[:, 0] = cv.quat_mul(cv.axis_angle_to_quat(np.array([0.0, 1, 0]), np.array(np.pi / 2)), local[:, 0])
     pos, glob = forward_kinematics(sk, np.tile([0.0, 0, 0.2], (T, 1)), local)
     idx = [sk.index(n) for n in TC_JOINTS]
     return glob[:, idx], pos[:, idx]
@@ -131,23 +132,27 @@ def _lying_motion(T=120, seed=3):
 
 @pytest.mark.parametrize("convention", tc.GT_ORI_CONVENTIONS)
 def test_detection_from_the_positions_when_nobody_stands(tmp_path, convention):
-    """A recording that starts lying down: the first frames stand no bone upright, but the bone
-    rotations read in the right convention turn each rest bone onto the direction to its child in
-    gt_skel_gbl_pos.txt (cosine 1.0; the other convention far below), so the reader picks it."""
+    """A recording that starts lying down: the first frames' uprightness is no guide (a 'tc-solved'
+    file of it even stands upright read as 'rest-identity': 11 HDM05 lie-down takes of the training
+    data were misread so), but the bone rotations read in the right convention turn each rest bone
+    onto the direction to its child in gt_skel_gbl_pos.txt (cosine 1.0; the other about 0), and that
+    decides."""
     G, P = _lying_motion()
     q = tc.gt_ori_from_internal(G, convention)
-    assert tc.detect_gt_ori_convention(q)[0] is None                     # not upright: the first test fails
-    found, agree = tc.detect_gt_ori_convention_from_positions(q, P)
     other = next(c for c in tc.GT_ORI_CONVENTIONS if c != convention)
+    upright = {"tc-solved": "rest-identity", "rest-identity": None}[convention]
+    assert tc.detect_gt_ori_convention(q)[0] == upright                 # uprightness: wrong, or unclear
+    found, agree = tc.detect_gt_ori_convention_from_positions(q, P)
     assert found == convention and agree[convention] > 0.999 and agree[other] < 0.5, agree
     folder = tmp_path / "S1" / "acting1"
     tc.write_ground_truth(folder, P, G, convention=convention)
+    (tmp_path / "manifest.json").write_text(json.dumps({tc.MANIFEST_CONVENTION_KEY: convention}))
     with warnings.catch_warnings():
-        warnings.simplefilter("error")                                   # decided: no warning
+        warnings.simplefilter("error")                                   # decided, as the manifest says: no warning
         seq = tc.read_sequence_files(tmp_path, "S1", "acting1")
     assert seq.gt_ori_convention == convention and np.max(cv.quat_angle(seq.gt_ori, G)) < 1e-6
     with pytest.warns(UserWarning, match="point at their children.*read as"):   # a manifest saying otherwise
-        tc.resolve_gt_ori_convention(q, "f.txt", expected=other, gt_pos=P)
+        assert tc.resolve_gt_ori_convention(q, "f.txt", expected=other, gt_pos=P) == convention
 
 
 def _dataset(tmp_path, convention, manifest):
