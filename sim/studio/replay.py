@@ -163,12 +163,12 @@ class Replay:
 
 
 def replay_garment(seed: int, subject: str, sex: str = "male"):
-    """The garment of a replayed subject (``'S3'``): :func:`totalcap.sim.studio.garments.sample_garment`
-    seeded from ``SeedSequence([seed, 3])``'s child 2, as ``generate`` seeds subject S3's."""
-    from totalcap.sim.studio.garments import sample_garment
+    """The garment of a replayed subject (``'S3'``), seeded as ``generate`` seeds subject S3's
+    (:func:`totalcap.sim.studio.subject_body.seeded_garment`)."""
+    from totalcap.sim.studio.subject_body import seeded_garment
 
     n = int(subject[1:]) if subject[1:].isdigit() else sum(map(ord, subject))
-    return sample_garment(np.random.default_rng(np.random.SeedSequence([int(seed), n]).spawn(3)[2]), sex)
+    return seeded_garment(seed, n, sex)
 
 
 def _skin_mounts(body, shape, skel: Skeleton, mounts: dict, calib_bone) -> dict:

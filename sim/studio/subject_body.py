@@ -122,12 +122,18 @@ def subject_garment(cfg, subject_index: int):
     the capsule mannequin or without garments (``cfg.garments`` False), else
     :func:`totalcap.sim.studio.garments.sample_garment` for the subject's sex, seeded from
     :func:`subject_seed`'s child 2."""
-    from totalcap.sim.studio.garments import sample_garment
-
     if check_body(getattr(cfg, "body", "mesh")) == "capsules" or not getattr(cfg, "garments", True):
         return None
-    rng = np.random.default_rng(subject_seed(cfg, subject_index).spawn(3)[2])
-    return sample_garment(rng, subject_shape(cfg, subject_index).sex)
+    return seeded_garment(int(cfg.seed), subject_index, subject_shape(cfg, subject_index).sex)
+
+
+def seeded_garment(seed: int, subject_index: int, sex: str | None = None):
+    """:func:`totalcap.sim.studio.garments.sample_garment` for ``sex``, seeded from child 2 of
+    ``SeedSequence([seed, subject_index])`` (:func:`subject_seed`): the garment of that subject."""
+    from totalcap.sim.studio.garments import sample_garment
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(subject_index)]).spawn(3)[2])
+    return sample_garment(rng, sex)
 
 
 def subject_humanoid_overrides(cfg, subject_index: int, inertials: bool) -> dict:
