@@ -98,6 +98,13 @@ def _closest_on_segment(p: np.ndarray, n: np.ndarray, a: np.ndarray, b: np.ndarr
     return p + s * n
 
 
+def _nearest_on_segment(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The point of the segment ``a b`` nearest to ``x``."""
+    u = b - a
+    r = 0.0 if u @ u < 1e-12 else float(np.clip(((x - a) @ u) / (u @ u), 0.0, 1.0))
+    return a + r * u
+
+
 # ---------------------------------------------------------------------------
 # Sensors on the skin
 # ---------------------------------------------------------------------------
@@ -120,7 +127,9 @@ def skin_imu_mounts(body, shape=None, skeleton: Skeleton | None = None) -> dict:
     through the site, started where it passes nearest to the bone's axis (joint -> child), meets
     the rest mesh; the outermost hit is the new site (plus :data:`MOUNT_STANDOFF`), its z axis the
     mesh normal there (barycentric blend of the area-weighted vertex normals) and its x axis the
-    old x (along the segment) made orthogonal to it.
+    old x (along the segment) made orthogonal to it. Where that start lies outside the body (the
+    normal's line runs through a crease, such as the gluteal cleft of a heavy body) and the ray
+    meets nothing, the ray starts on the bone's axis instead (the segment point nearest to it).
     """
     skel = skeleton or body.skeleton
     pts = _check_body(body, skel)
@@ -134,6 +143,9 @@ def skin_imu_mounts(body, shape=None, skeleton: Skeleton | None = None) -> dict:
         far = pts.get(BONE_CHILD[bone], pts[bone])
         o = _closest_on_segment(p, n, pts[bone], far)
         t, f, bary = ray_hits(verts, faces, o, n)
+        if len(t) == 0:
+            o = _nearest_on_segment(o, pts[bone], far)
+            t, f, bary = ray_hits(verts, faces, o, n)
         if len(t) == 0:
             raise ValueError(f"sensor {sensor}: its normal from the {bone} axis does not meet the mesh")
         hit = o + t[-1] * n

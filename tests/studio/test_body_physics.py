@@ -178,39 +178,56 @@ def test_segment_fractions_are_plausible_against_de_leva(subjects):
 
 def test_sites_lie_on_the_skin_with_the_surface_normal(subjects):
     for name, (shape, skel, body, ov) in subjects.items():
-        rest = skel.rest_positions()
-        v, f = body.rest_vertices, body.faces
-        a, e1, e2 = v[f[:, 0]], v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
-        area_n = np.cross(e1, e2)
-        fn = area_n / np.linalg.norm(area_n, axis=1, keepdims=True)
-        centroid = v[f].mean(axis=1)
-        old = default_imu_mounts(shape, skel)
-        for s, m in ov["imu_mounts"].items():
-            p = rest[skel.index(SENSOR_BONE[s])] + m.pos
-            R = cv.quat_to_mat(m.quat)
-            # distance to the triangles whose interior p projects into
-            dist = np.einsum("fc,fc->f", p - a, fn)
-            q = p - dist[:, None] * fn - a
-            G = np.stack([np.einsum("fc,fc->f", e1, e1), np.einsum("fc,fc->f", e1, e2),
-                          np.einsum("fc,fc->f", e2, e2)], 1)
-            r1, r2 = np.einsum("fc,fc->f", q, e1), np.einsum("fc,fc->f", q, e2)
-            det = G[:, 0] * G[:, 2] - G[:, 1] ** 2
-            u, w = (G[:, 2] * r1 - G[:, 1] * r2) / det, (G[:, 0] * r2 - G[:, 1] * r1) / det
-            inside = (u >= -1e-6) & (w >= -1e-6) & (u + w <= 1 + 1e-6)
-            k = np.flatnonzero(inside)[np.argmin(np.abs(dist[inside]))]
-            assert abs(dist[k]) < 1e-3, (name, s, dist[k])               # m: on the skin (measured 2e-16)
-            # z: the skin's normal under the sensor (area-weighted over the faces within its 25 mm
-            # half length; a single face may lean 75 degrees at a crease such as the sacral one)
-            near = np.linalg.norm(centroid - p, axis=1) < 0.025
-            n = area_n[near].sum(0)
-            cos = float(R[:, 2] @ n / np.linalg.norm(n))
-            assert cos > np.cos(np.deg2rad(20)), (name, s, np.rad2deg(np.arccos(cos)))   # measured <= 9.2 deg
-            wn = _winding(v, f, np.array([p + 0.002 * R[:, 2], p - 0.002 * R[:, 2]]))
-            assert wn[0] < 0.5 < wn[1], (name, s, wn)                   # z points out of the body
-            # x: the capsule mount's x (along the segment) made orthogonal to the new z
-            x0 = cv.quat_to_mat(old[s].quat)[:, 0]
-            x0 = x0 - R[:, 2] * (x0 @ R[:, 2])
-            np.testing.assert_allclose(R[:, 0], x0 / np.linalg.norm(x0), atol=1e-9)
+        _assert_on_the_skin(name, shape, skel, body, ov["imu_mounts"])
+
+
+def test_a_normal_through_a_crease_is_cast_from_the_bone_axis():
+    # S63 of seed 0 (1.83 m, 107 kg): the pelvis sensor's normal line passes through the gluteal
+    # cleft, outside the body, so a ray from that line's point nearest the hips axis meets nothing
+    from totalcap.sim.studio.generate import GenerateConfig
+    from totalcap.sim.studio.subject_body import subject_body, subject_shape
+
+    cfg = GenerateConfig(motions=("procedural",), out="unused", subjects=1, first_subject=63, seed=0)
+    shape, body = subject_shape(cfg, 63), subject_body(cfg, 63)
+    mounts = bp.skin_imu_mounts(body, shape, body.skeleton)
+    assert set(mounts) == set(TC_SENSORS)
+    _assert_on_the_skin("S63", shape, body.skeleton, body, mounts)
+
+
+def _assert_on_the_skin(name, shape, skel, body, mounts):
+    rest = skel.rest_positions()
+    v, f = body.rest_vertices, body.faces
+    a, e1, e2 = v[f[:, 0]], v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    area_n = np.cross(e1, e2)
+    fn = area_n / np.linalg.norm(area_n, axis=1, keepdims=True)
+    centroid = v[f].mean(axis=1)
+    old = default_imu_mounts(shape, skel)
+    for s, m in mounts.items():
+        p = rest[skel.index(SENSOR_BONE[s])] + m.pos
+        R = cv.quat_to_mat(m.quat)
+        # distance to the triangles whose interior p projects into
+        dist = np.einsum("fc,fc->f", p - a, fn)
+        q = p - dist[:, None] * fn - a
+        G = np.stack([np.einsum("fc,fc->f", e1, e1), np.einsum("fc,fc->f", e1, e2),
+                      np.einsum("fc,fc->f", e2, e2)], 1)
+        r1, r2 = np.einsum("fc,fc->f", q, e1), np.einsum("fc,fc->f", q, e2)
+        det = G[:, 0] * G[:, 2] - G[:, 1] ** 2
+        u, w = (G[:, 2] * r1 - G[:, 1] * r2) / det, (G[:, 0] * r2 - G[:, 1] * r1) / det
+        inside = (u >= -1e-6) & (w >= -1e-6) & (u + w <= 1 + 1e-6)
+        k = np.flatnonzero(inside)[np.argmin(np.abs(dist[inside]))]
+        assert abs(dist[k]) < 1e-3, (name, s, dist[k])               # m: on the skin (measured 2e-16)
+        # z: the skin's normal under the sensor (area-weighted over the faces within its 25 mm
+        # half length; a single face may lean 75 degrees at a crease such as the sacral one)
+        near = np.linalg.norm(centroid - p, axis=1) < 0.025
+        n = area_n[near].sum(0)
+        cos = float(R[:, 2] @ n / np.linalg.norm(n))
+        assert cos > np.cos(np.deg2rad(20)), (name, s, np.rad2deg(np.arccos(cos)))   # measured <= 9.2 deg
+        wn = _winding(v, f, np.array([p + 0.002 * R[:, 2], p - 0.002 * R[:, 2]]))
+        assert wn[0] < 0.5 < wn[1], (name, s, wn)                   # z points out of the body
+        # x: the capsule mount's x (along the segment) made orthogonal to the new z
+        x0 = cv.quat_to_mat(old[s].quat)[:, 0]
+        x0 = x0 - R[:, 2] * (x0 @ R[:, 2])
+        np.testing.assert_allclose(R[:, 0], x0 / np.linalg.norm(x0), atol=1e-9)
 
 
 def test_accelerometers_read_gravity_at_rest_on_every_sensor(subjects):
