@@ -91,6 +91,26 @@ def stature(skeleton) -> float:
     return float((rest[skeleton.index("Head")][2] - ankle[2]) / HEAD_ABOVE_ANKLE)
 
 
+def standing(joints: np.ndarray, height: float, upright: float = 0.85, level: float = 0.1,
+             still: float = 0.05) -> bool:
+    """Whether ``joints (N, 21, 3)`` (the calibration frames) are a standing pose: by the median over
+    frames the head at least ``upright`` × the standing head-above-ankle height (``height`` ×
+    :data:`HEAD_ABOVE_ANKLE`) above the lower ankle and the two ankles within ``level`` metres of
+    each other's height, and the lower ankle's height still (10th to 90th percentile within
+    ``still`` metres: not hopping)."""
+    j = np.asarray(joints, float)
+    ank = j[:, list(FEET), 2]
+    low = ank.min(1)
+    head_up = j[:, TC_JOINTS.index("Head"), 2] - low
+    apart = np.abs(ank[:, 0] - ank[:, 1])
+    ok = np.isfinite(head_up) & np.isfinite(apart)
+    if not ok.any():
+        return False
+    spread = np.percentile(low[ok], 90) - np.percentile(low[ok], 10)
+    return bool(np.median(head_up[ok]) >= upright * height * HEAD_ABOVE_ANKLE and np.median(apart[ok]) <= level
+                and spread <= still)
+
+
 def foot_model(skeleton, gt_calib: np.ndarray | None = None, floor_z: float = 0.0,
                band: tuple = (0.0, 0.04)) -> FootModel:
     """The :class:`FootModel` of a subject.
@@ -102,7 +122,8 @@ def foot_model(skeleton, gt_calib: np.ndarray | None = None, floor_z: float = 0.
         floor_z: the floor's height in the world (the generator's floor, and TotalCapture's Vicon
             origin: 0). With ``gt_calib`` the lower ankle of the standing pose must lie 0.5–2 × the
             ankle height above it; otherwise the floor is taken to lie one ankle height below it
-            (said in ``source``).
+            (said in ``source``), but only where those frames are a standing pose (:func:`standing`:
+            a clip that starts lying, crouching or hopping keeps the floor given).
         band: see :class:`FootModel`.
     """
     H = stature(skeleton)
@@ -111,11 +132,14 @@ def foot_model(skeleton, gt_calib: np.ndarray | None = None, floor_z: float = 0.
         z = np.asarray(gt_calib, float)[:, list(FEET), 2].min(1)        # the lower ankle per frame
         z = z[np.isfinite(z)]
         if len(z):
-            standing = float(np.median(z))
-            if not 0.5 * h <= standing - floor_z <= 2.0 * h:
+            standing_z = float(np.median(z))
+            if not 0.5 * h <= standing_z - floor_z <= 2.0 * h and not standing(gt_calib, H):
+                src = (f"floor given (the calibration frames' ankles are {(standing_z - floor_z) * 100:.1f} cm "
+                       f"above z = {floor_z:g}, but they are not a standing pose)")
+            elif not 0.5 * h <= standing_z - floor_z <= 2.0 * h:
                 # the world's floor is not where it was said to be: take it from the standing ankles
-                floor_z, src = standing - h, (f"floor from the calibration frames' ankles (they are "
-                                              f"{(standing - floor_z) * 100:.1f} cm above z = {floor_z:g})")
+                floor_z, src = standing_z - h, (f"floor from the calibration frames' ankles (they are "
+                                                f"{(standing_z - floor_z) * 100:.1f} cm above z = {floor_z:g})")
     toe = DEFAULT_PROPORTIONS["foot_forward"] * H
     heel = max(FOOT_LENGTH - DEFAULT_PROPORTIONS["foot_forward"], 0.0) * H
     return FootModel(ankle_height=h, toe=toe, heel=heel, forward=tuple(rest_forward(skeleton)), floor_z=floor_z,

@@ -16,6 +16,7 @@ from totalcap.estimator.contact import (
     foot_model,
     lowest_foot_point,
     rest_forward,
+    standing,
     stature,
 )
 from totalcap.sim.core import conventions as cv
@@ -50,6 +51,26 @@ def test_floor_elsewhere_is_found_from_the_standing_ankles():
     assert foot_model(SK, lifted[None]).floor_z == 0.0
     fm0 = foot_model(SK, None)                                  # no ground truth: the floor given
     assert fm0.ankle_height == pytest.approx(0.039 * H) and fm0.floor_z == 0.0
+
+
+def test_a_calibration_that_is_not_standing_keeps_the_floor_given():
+    # a clip that starts in the air (a hop) or lying on its back: its ankles are far from z = 0, but
+    # they say nothing about the floor
+    hop = REST[None] + [0.0, 0.0, 0.5]
+    hop[0, TC_JOINTS.index("LeftFoot"), 2] += 0.2              # the feet not level: not a standing pose
+    fm = foot_model(SK, hop)
+    assert fm.floor_z == 0.0 and "not a standing pose" in fm.source
+    R = cv.quat_to_mat(cv.axis_angle_to_quat(np.array([0, 1.0, 0]), np.pi / 2))   # lying along +X
+    lying = (REST - REST[0]) @ R.T + [0.0, 0.0, 0.6]
+    assert not standing(lying[None], H) and standing(REST[None], H)
+    assert foot_model(SK, lying[None]).floor_z == 0.0
+    # a crouch (head low) on a raised floor is not standing either; the standing pose on it still is
+    crouch = REST.copy()
+    crouch[:, 2] = crouch[:, 2] * 0.6
+    assert not standing(crouch[None], H)
+    hops = REST[None] + np.linspace(0.0, 0.3, 30)[:, None, None] * [0.0, 0.0, 1.0]   # rising 30 cm: a hop
+    assert not standing(hops, H) and foot_model(SK, hops + [0.0, 0.0, 0.5]).floor_z == 0.0
+    assert foot_model(SK, REST[None] + [0.0, 0.0, 0.5]).floor_z == pytest.approx(0.5)
 
 
 def test_forward_follows_the_rest_pose_heading():
