@@ -4,7 +4,7 @@
 # its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
 #   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
 # Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
-# Stages: split corpus train-procedural train-corpus train test evaluate (every evaluation is skipped when its
+# Stages: split corpus train-procedural train-corpus train test evaluate ship, and finetune (every evaluation is skipped when its
 # JSON exists; the cross table's capsule-trained model is the bundled model before this retraining)
 # Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
 # (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
@@ -18,7 +18,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/totalcap_v2}
 shift || true
-STAGES=${*:-split corpus train-procedural train-corpus train test evaluate}
+STAGES=${*:-split corpus train-procedural train-corpus train test evaluate ship}
 HDM05=${HDM05:-/work/corpus/hdm05}
 SHARED_BVH=${SHARED_BVH:-../shared/data/bvh}
 T=.venv/bin/totalcap
@@ -74,24 +74,46 @@ for stage in $STAGES; do
             $T generate --motions "$W/corpus_halves/$k" --subjects 1 --first-subject $((20 + k)) --max-frames 600 \
                 $STUDIO $P --out "$W/corpus_$k"
         done ;;
-    test)   # the real-rig-like default studio; mesh and capsule bodies (the cross table)
+    test)   # the real-rig-like default studio: mesh bodies, and the procedural split on capsules too (the cross table)
         [ -d "$W/heldout_halves" ] || halves "$W/split/heldout/hdm05" "$W/heldout_halves"
         for body in mesh capsules; do
             $T generate --motions procedural --subjects 5 --sequences walking2,freestyle3,acting3 --seconds 8 \
                 --body $body $P --out "$W/test_proc_$body"
-            for k in 0 1; do
-                $T generate --motions "$W/heldout_halves/$k" --subjects 1 --first-subject $((60 + k)) --max-frames 600 \
-                    --body $body $P --out "$W/test_mocap_${body}_$k"
-            done
-            if [ -d "$SHARED_BVH" ]; then   # other exporters' clips (CC BY-NC: tests only), two more unseen bodies
-                $T generate --motions "$SHARED_BVH" --subjects 2 --first-subject 62 --max-frames 600 \
-                    --body $body $P --out "$W/test_shared_$body"
-            fi
-        done ;;
+        done
+        for k in 0 1; do
+            $T generate --motions "$W/heldout_halves/$k" --subjects 1 --first-subject $((60 + k)) --max-frames 600 \
+                --body mesh $P --out "$W/test_mocap_mesh_$k"
+        done
+        if [ -d "$SHARED_BVH" ]; then   # other exporters' clips (CC BY-NC: tests only), two more unseen bodies
+            $T generate --motions "$SHARED_BVH" --subjects 2 --first-subject 62 --max-frames 600 \
+                --body mesh $P --out "$W/test_shared_mesh"
+        fi ;;
     train)
         $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model" \
             --config scripts/bundled_v2_config.json --cnn-init bundled
         $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model" ;;
+    finetune)   # a second CNN round (16 epochs) from the trained model's CNN; the LSTMs and fusion afresh
+        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model_b" \
+            --config scripts/bundled_v2_finetune_config.json --cnn-init "$W/model"
+        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model_b" ;;
+    evaluate)   # the new model and, for the cross table, the previous bundled one (capsule-trained)
+        M1="$W/model_v1"
+        [ -f "$M1/model.pt" ] || { mkdir -p "$M1"; git show 9952a2d:humanoid_models/bundled/model.pt > "$M1/model.pt"; }
+        ev() { local out="$W/$1.json"; shift; [ -f "$out" ] || { $T evaluate --split all --json "$out.tmp" "$@" && mv "$out.tmp" "$out"; }; }
+        ev eval_model_test_proc_mesh --data "$W/test_proc_mesh" --model "$W/model"
+        ev eval_v1_test_proc_mesh_unseen --data "$W/test_proc_mesh" --subjects S4,S5 --model "$M1"
+        for m in model v1; do
+            M="$W/model"; [ $m = model ] || M="$M1"
+            ev eval_${m}_test_proc_capsules_unseen --data "$W/test_proc_capsules" --subjects S4,S5 --model "$M"
+            ev eval_${m}_test_mocap_mesh --data "$W/test_mocap_mesh_0" "$W/test_mocap_mesh_1" --model "$M"
+            [ ! -d "$W/test_shared_mesh" ] || ev eval_${m}_test_shared_mesh --data "$W/test_shared_mesh" --model "$M"
+        done
+        [ -f "$W/eval_model_out_of_view.json" ] || \
+            $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
+    finetune)   # a second CNN round (16 epochs) from the trained model's CNN; the LSTMs and fusion afresh
+        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model_b" \
+            --config scripts/bundled_v2_finetune_config.json --cnn-init "$W/model"
+        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model_b" ;;
     evaluate)   # the new model and, for the cross table, the previous bundled one (capsule-trained)
         for m in model v1; do
             M="$W/model"
@@ -104,6 +126,8 @@ for stage in $STAGES; do
             done
         done
         $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
+    ship)   # the bundled model: the trained model with its IMU root on foot contact alone (the model card)
+        $PY scripts/ship_bundled.py --model "$W/model" --set imu_root=contact --sources "$W/corpus_train/sources.json" ;;
     *) echo "unknown stage $stage" >&2; exit 2 ;;
     esac
 done
