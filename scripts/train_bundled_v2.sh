@@ -4,7 +4,7 @@
 # its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
 #   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
 # Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
-# Stages: split corpus train-procedural train-corpus train test evaluate ship, and finetune (every evaluation is skipped when its
+# Stages: split corpus train-procedural train-corpus train test evaluate ship evaluate-bundled, and finetune (every evaluation is skipped when its
 # JSON exists; the cross table's capsule-trained model is the bundled model before this retraining)
 # Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
 # (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
@@ -18,7 +18,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/totalcap_v2}
 shift || true
-STAGES=${*:-split corpus train-procedural train-corpus train test evaluate ship}
+STAGES=${*:-split corpus train-procedural train-corpus train test evaluate ship evaluate-bundled}
 HDM05=${HDM05:-/work/corpus/hdm05}
 SHARED_BVH=${SHARED_BVH:-../shared/data/bvh}
 T=.venv/bin/totalcap
@@ -101,6 +101,7 @@ for stage in $STAGES; do
         [ -f "$M1/model.pt" ] || { mkdir -p "$M1"; git show 9952a2d:humanoid_models/bundled/model.pt > "$M1/model.pt"; }
         ev() { local out="$W/$1.json"; shift; [ -f "$out" ] || { $T evaluate --split all --json "$out.tmp" "$@" && mv "$out.tmp" "$out"; }; }
         ev eval_model_test_proc_mesh --data "$W/test_proc_mesh" --model "$W/model"
+        ev eval_model_test_proc_mesh_unseen --data "$W/test_proc_mesh" --subjects S4,S5 --model "$W/model"
         ev eval_v1_test_proc_mesh_unseen --data "$W/test_proc_mesh" --subjects S4,S5 --model "$M1"
         for m in model v1; do
             M="$W/model"; [ $m = model ] || M="$M1"
@@ -128,6 +129,15 @@ for stage in $STAGES; do
         $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
     ship)   # the bundled model: the trained model with its IMU root on foot contact alone (the model card)
         $PY scripts/ship_bundled.py --model "$W/model" --set imu_root=contact --sources "$W/corpus_train/sources.json" ;;
+    evaluate-bundled)   # the shipped model (the model card's held-out, out-of-view and IMU-noise tables)
+        evb() { local out="$W/$1.json"; shift; [ -f "$out" ] || { $T evaluate --split all --json "$out.tmp" "$@" && mv "$out.tmp" "$out"; }; }
+        evb eval_bundled_test_mocap_mesh --data "$W/test_mocap_mesh_0" "$W/test_mocap_mesh_1" --model bundled
+        [ ! -d "$W/test_shared_mesh" ] || evb eval_bundled_test_shared_mesh --data "$W/test_shared_mesh" --model bundled
+        [ -f "$W/eval_bundled_out_of_view.json" ] || \
+            $PY scripts/out_of_view.py --work "$W/out_of_view" --model bundled --json "$W/eval_bundled_out_of_view.json"
+        $T generate --motions procedural --subjects 2 --first-subject 4 --sequences walking2,freestyle3,acting3 \
+            --seconds 4 $P --out "$W/noise_base"
+        $T study --data "$W/noise_base" --model bundled --what imu-noise --levels 0,1,4 --out "$W/study_imu_noise" ;;
     *) echo "unknown stage $stage" >&2; exit 2 ;;
     esac
 done
