@@ -133,10 +133,11 @@ def foot_model(skeleton, gt_calib: np.ndarray | None = None, floor_z: float = 0.
         z = z[np.isfinite(z)]
         if len(z):
             standing_z = float(np.median(z))
-            if not 0.5 * h <= standing_z - floor_z <= 2.0 * h and not standing(gt_calib, H):
+            elsewhere = not 0.5 * h <= standing_z - floor_z <= 2.0 * h
+            if elsewhere and not standing(gt_calib, H):
                 src = (f"floor given (the calibration frames' ankles are {(standing_z - floor_z) * 100:.1f} cm "
                        f"above z = {floor_z:g}, but they are not a standing pose)")
-            elif not 0.5 * h <= standing_z - floor_z <= 2.0 * h:
+            elif elsewhere:
                 # the world's floor is not where it was said to be: take it from the standing ankles
                 floor_z, src = standing_z - h, (f"floor from the calibration frames' ankles (they are "
                                                 f"{(standing_z - floor_z) * 100:.1f} cm above z = {floor_z:g})")
