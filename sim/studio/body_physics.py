@@ -51,11 +51,14 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def ray_hits(vertices: np.ndarray, faces: np.ndarray, origin, direction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def ray_hits(vertices: np.ndarray, faces: np.ndarray, origin, direction,
+             edge: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where the ray ``origin + t direction`` (t > 0) crosses the mesh (Möller-Trumbore, all faces).
 
     Returns ``t (H,)`` (in units of ``|direction|``), the hit faces ``(H,)`` and their barycentric
-    coordinates ``(H, 3)``, sorted by ``t``."""
+    coordinates ``(H, 3)``, sorted by ``t``. ``edge`` > 0 also counts hits up to that far outside a
+    face in barycentric terms: a ray exactly along a seam of edges (a mirror-symmetric mesh's
+    midline) can slip between the two faces by rounding."""
     v = np.asarray(vertices, float)
     o, d = np.asarray(origin, float), np.asarray(direction, float)
     a, e1, e2 = v[faces[:, 0]], v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]
@@ -68,7 +71,7 @@ def ray_hits(vertices: np.ndarray, faces: np.ndarray, origin, direction) -> tupl
     q = np.cross(s, e1)
     w = (q @ d) * inv
     t = np.einsum("fc,fc->f", e2, q) * inv
-    hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t > 0)
+    hit = ok & (u >= -edge) & (w >= -edge) & (u + w <= 1 + edge) & (t > 0)
     idx = np.flatnonzero(hit)
     order = np.argsort(t[idx])
     idx = idx[order]
@@ -96,6 +99,10 @@ def _closest_on_segment(p: np.ndarray, n: np.ndarray, a: np.ndarray, b: np.ndarr
     r = float(np.clip(r, 0.0, 1.0))
     s = ((a + r * u - p) @ n) / (n @ n)
     return p + s * n
+
+
+SEAM_EDGE = 1e-7
+"""Barycentric tolerance of the second casts of :func:`skin_imu_mounts` (a ray along a seam)."""
 
 
 def _nearest_on_segment(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -129,7 +136,9 @@ def skin_imu_mounts(body, shape=None, skeleton: Skeleton | None = None) -> dict:
     mesh normal there (barycentric blend of the area-weighted vertex normals) and its x axis the
     old x (along the segment) made orthogonal to it. Where that start lies outside the body (the
     normal's line runs through a crease, such as the gluteal cleft of a heavy body) and the ray
-    meets nothing, the ray starts on the bone's axis instead (the segment point nearest to it).
+    meets nothing, the ray starts on the bone's axis instead (the segment point nearest to it);
+    where a ray along the mesh's midline slips through a seam of edges by rounding, both are cast
+    again counting hits within :data:`SEAM_EDGE` of a face.
     """
     skel = skeleton or body.skeleton
     pts = _check_body(body, skel)
@@ -142,11 +151,13 @@ def skin_imu_mounts(body, shape=None, skeleton: Skeleton | None = None) -> dict:
         p, n = pts[bone] + m.pos, R[:, 2]
         far = pts.get(BONE_CHILD[bone], pts[bone])
         o = _closest_on_segment(p, n, pts[bone], far)
-        t, f, bary = ray_hits(verts, faces, o, n)
-        if len(t) == 0:
-            o = _nearest_on_segment(o, pts[bone], far)
-            t, f, bary = ray_hits(verts, faces, o, n)
-        if len(t) == 0:
+        for start, edge in ((o, 0.0), (_nearest_on_segment(o, pts[bone], far), 0.0), (o, SEAM_EDGE),
+                            (_nearest_on_segment(o, pts[bone], far), SEAM_EDGE)):
+            t, f, bary = ray_hits(verts, faces, start, n, edge)
+            if len(t):
+                o = start
+                break
+        else:
             raise ValueError(f"sensor {sensor}: its normal from the {bone} axis does not meet the mesh")
         hit = o + t[-1] * n
         normal = bary[-1] @ vn[faces[f[-1]]]

@@ -181,17 +181,21 @@ def test_sites_lie_on_the_skin_with_the_surface_normal(subjects):
         _assert_on_the_skin(name, shape, skel, body, ov["imu_mounts"])
 
 
-def test_a_normal_through_a_crease_is_cast_from_the_bone_axis():
+@pytest.mark.parametrize("seed, index", [(0, 63), (1, 65)])
+def test_a_normal_through_the_midline_still_meets_the_skin(seed, index):
     # S63 of seed 0 (1.83 m, 107 kg): the pelvis sensor's normal line passes through the gluteal
     # cleft, outside the body, so a ray from that line's point nearest the hips axis meets nothing
+    # (cast from the bone's axis instead); S65 of seed 1 (1.87 m, 81 kg): the ray along the mesh's
+    # midline slips through a seam of edges by rounding, from either start (cast again with the
+    # seam tolerance). Before, both raised "its normal from the Hips axis does not meet the mesh".
     from totalcap.sim.studio.generate import GenerateConfig
     from totalcap.sim.studio.subject_body import subject_body, subject_shape
 
-    cfg = GenerateConfig(motions=("procedural",), out="unused", subjects=1, first_subject=63, seed=0)
-    shape, body = subject_shape(cfg, 63), subject_body(cfg, 63)
+    cfg = GenerateConfig(motions=("procedural",), out="unused", subjects=1, first_subject=index, seed=seed)
+    shape, body = subject_shape(cfg, index), subject_body(cfg, index)
     mounts = bp.skin_imu_mounts(body, shape, body.skeleton)
     assert set(mounts) == set(TC_SENSORS)
-    _assert_on_the_skin("S63", shape, body.skeleton, body, mounts)
+    _assert_on_the_skin(f"S{index}", shape, body.skeleton, body, mounts)
 
 
 def _assert_on_the_skin(name, shape, skel, body, mounts):
