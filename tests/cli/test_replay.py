@@ -138,7 +138,11 @@ def test_evaluate_runs_all_six_rows_on_the_replay(replayed, tmp_path, capsys):
     doc = json.loads(js.read_text())
     rows = doc["mpjpe_rel_mm"]
     print({k: None if v is None else round(v["mean"], 1) for k, v in rows.items()})
-    assert len(rows) == 6 and all(v is not None and np.isfinite(v["mean"]) for v in rows.values())
+    # the paper's six, and the rule-bones baseline row of a model with learned bones (the bundled one)
+    from totalcap.estimator.metrics import OPTIONAL_ROWS, ROWS
+
+    assert set(ROWS) <= set(rows) <= set(ROWS) | set(OPTIONAL_ROWS)
+    assert all(v is not None and np.isfinite(v["mean"]) for v in rows.values())
     assert doc["modalities"][str(replayed)]["imu"] == "real"
 
 
