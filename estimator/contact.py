@@ -93,7 +93,8 @@ def stature(skeleton) -> float:
 
 def standing(joints: np.ndarray, height: float, upright: float = 0.85, level: float = 0.1,
              still: float = 0.05) -> bool:
-    """Whether ``joints (N, 21, 3)`` (the calibration frames) are a standing pose: by the median over
+    """Whether ``joints (N, 21, 3)`` (the calibration frames; metres, Z up, :data:`TC_JOINTS` order;
+    ``height`` the stature in metres) are a standing pose: by the median over
     frames the head at least ``upright`` × the standing head-above-ankle height (``height`` ×
     :data:`HEAD_ABOVE_ANKLE`) above the lower ankle and the two ankles within ``level`` metres of
     each other's height, and the lower ankle's height still (10th to 90th percentile within

@@ -151,8 +151,8 @@ def skin_imu_mounts(body, shape=None, skeleton: Skeleton | None = None) -> dict:
         p, n = pts[bone] + m.pos, R[:, 2]
         far = pts.get(BONE_CHILD[bone], pts[bone])
         o = _closest_on_segment(p, n, pts[bone], far)
-        for start, edge in ((o, 0.0), (_nearest_on_segment(o, pts[bone], far), 0.0), (o, SEAM_EDGE),
-                            (_nearest_on_segment(o, pts[bone], far), SEAM_EDGE)):
+        axis = _nearest_on_segment(o, pts[bone], far)
+        for start, edge in ((o, 0.0), (axis, 0.0), (o, SEAM_EDGE), (axis, SEAM_EDGE)):
             t, f, bary = ray_hits(verts, faces, start, n, edge)
             if len(t):
                 o = start
