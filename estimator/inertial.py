@@ -73,6 +73,12 @@ With a learned bones model (``bones=``, :mod:`totalcap.estimator.bone_model`, th
 without a sensor take its correction of these rules, from all 13 sensored bones; the rules
 stay the fallback (a sensor absent for the whole sequence, a frame without input) and the
 baseline (``joints_rules``).
+
+When the sequence has ground-truth orientations, the subject's posture of those bones is
+measured on its calibration frames, as its bone lengths are (:func:`bone_posture`,
+``estimate_sequence(bone_posture=)``): a constant offset per bone from what the rules (or the
+bones model) give, which no sensor shows: where this body bends its spine, carries its shoulders
+and holds its neck.
 """
 from __future__ import annotations
 
@@ -215,7 +221,8 @@ def _chain_table(skel: Skeleton) -> dict[int, tuple[int, int, float]]:
     return out
 
 
-def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton, bones=None) -> np.ndarray:
+def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton, bones=None,
+                     posture: np.ndarray | None = None) -> np.ndarray:
     """Global rotations ``(T, J, 4)`` (w x y z, internal frame, rest = I) for every skeleton joint.
 
     ``bone_quat`` maps bone (joint) names to ``(T, 4)`` global rotations of the bones that have
@@ -225,21 +232,51 @@ def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton, bones
     sensor and the skeleton has its output bones, those take the model's answer (the rules'
     rotations corrected, in the frames whose inputs are finite) and the joints below them that
     follow a parent follow these; otherwise, and without ``bones``, the rules alone.
+    ``posture``: optional ``(J, 4)`` per-joint offsets (:func:`bone_posture`), each joint's
+    rotation turned by its own (``G_j · P_j``; identity for the bones with a sensor).
     """
     if not bone_quat:
         raise ValueError("no bone has a sensor")
     T = next(iter(bone_quat.values())).shape[0]
     known = {skeleton.index(b): np.asarray(q, float) for b, q in bone_quat.items()}
     G = _rule_rotations(known, skeleton, T)
-    if bones is None:
-        return G
-    cfg = bones.cfg
-    if not set(cfg.sensor_bones) <= set(bone_quat) or not set(cfg.free_bones) <= set(skeleton.names):
-        return G
-    free = [skeleton.index(b) for b in cfg.free_bones]
-    learned = bones.refine(np.stack([known[skeleton.index(b)] for b in cfg.sensor_bones], 1), G[:, free])
-    known.update({j: learned[:, k] for k, j in enumerate(free) if j not in known})
-    return _rule_rotations(known, skeleton, T)
+    cfg = None if bones is None else bones.cfg
+    if cfg is not None and set(cfg.sensor_bones) <= set(bone_quat) and set(cfg.free_bones) <= set(skeleton.names):
+        free = [skeleton.index(b) for b in cfg.free_bones]
+        learned = bones.refine(np.stack([known[skeleton.index(b)] for b in cfg.sensor_bones], 1), G[:, free])
+        known.update({j: learned[:, k] for k, j in enumerate(free) if j not in known})
+        G = _rule_rotations(known, skeleton, T)
+    if posture is not None:
+        G = cv.quat_mul(G, np.broadcast_to(np.asarray(posture, float), G.shape))
+    return G
+
+
+def bone_posture(gt_ori: np.ndarray, skeleton: Skeleton, bones=None,
+                 sensor_bones: tuple[str, ...] | None = None) -> np.ndarray | None:
+    """The subject's posture of the bones without a sensor: ``(J, 4)`` w x y z offsets (skeleton
+    order; identity for the root and the bones with a sensor), or None without a usable frame.
+
+    ``gt_ori (N, 21, 4)``: true global rotations (TC_JOINTS order, internal frame, rest = I) of
+    calibration frames. Each free bone's offset is the mean (Markley) over those frames of
+    ``G_jᵀ G_true_j``, with ``G_j`` what :func:`global_rotations` (with ``bones``) gives from the
+    true rotations of the bones with a sensor; :func:`global_rotations` with ``posture=`` turns
+    each free bone by it. It carries what no sensor shows and stays with a subject: how this
+    body's spine bends between pelvis and sternum, where its shoulders sit on the chest, how
+    its neck and hands are held (in mocap these differ between actors by up to 20°)."""
+    q = np.asarray(gt_ori, float)
+    q = q[np.isfinite(q).all(axis=(1, 2))]
+    if q.shape[0] == 0:
+        return None
+    sensored = tuple(SENSOR_BONE[s] for s in TC_SENSORS) if sensor_bones is None else tuple(sensor_bones)
+    known = {b: q[:, TC_JOINTS.index(b)] for b in sensored if b in skeleton.names}
+    G = global_rotations(known, skeleton, bones)
+    out = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (skeleton.num_joints, 1))
+    for j, name in enumerate(skeleton.names):
+        if name in known or name not in TC_JOINTS or skeleton.parents[j] < 0:
+            continue
+        d = cv.quat_mul(cv.quat_conj(G[:, j]), q[:, TC_JOINTS.index(name)])
+        out[j] = np.linalg.eigh(np.einsum("ni,nj->ij", d, d))[1][:, -1]
+    return cv.quat_normalize(out)
 
 
 def _rule_rotations(known: dict[int, np.ndarray], skeleton: Skeleton, T: int) -> np.ndarray:
@@ -263,7 +300,8 @@ def _rule_rotations(known: dict[int, np.ndarray], skeleton: Skeleton, T: int) ->
 
 def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
                sensors: tuple[str, ...] = TC_SENSORS, sensor_bone: dict[str, str] = SENSOR_BONE,
-               offsets: np.ndarray | None = None, bones=None) -> tuple[np.ndarray, np.ndarray]:
+               offsets: np.ndarray | None = None, bones=None,
+               posture: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Joint positions from bone orientations by the project's forward kinematics.
 
     Args:
@@ -274,6 +312,7 @@ def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
         root_pos: ``(T, 3)`` root (Hips) world position, metres, Z up.
         offsets: optional ``(J, 3)`` override of ``skeleton.offsets``.
         bones: optional learned model of the bones without a sensor (:func:`global_rotations`).
+        posture: optional ``(J, 4)`` posture offsets of those bones (:func:`bone_posture`).
 
     Returns:
         ``positions (T, J, 3)`` metres and ``global_quat (T, J, 4)`` w x y z for every joint of
@@ -293,7 +332,7 @@ def solve_pose(bone_quat_by_sensor, skeleton: Skeleton, root_pos: np.ndarray,
         if not np.isfinite(q).all(-1).any():               # absent for the whole sequence
             continue
         known[sensor_bone[s]] = q
-    G = global_rotations(known, skeleton, bones)
+    G = global_rotations(known, skeleton, bones, posture)
     local = local_from_global(skeleton, G)
     return forward_kinematics(skeleton, np.asarray(root_pos, float), local, offsets)
 
@@ -885,12 +924,17 @@ class InertialEstimator:
             (:func:`bone_rotations`).
         bones: optional learned model of the bones without a sensor
             (:class:`totalcap.estimator.bone_model.BoneModel`; None: the rules).
+        posture, posture_rules: optional ``(J, 4)`` posture offsets of the bones without a sensor
+            (:func:`bone_posture`) relative to ``bones``' answer and to the rules'.
     """
 
     def __init__(self, skeleton: Skeleton, q_ref: np.ndarray, q_ib: np.ndarray,
-                 sensors: tuple[str, ...] = TC_SENSORS, bones=None):
+                 sensors: tuple[str, ...] = TC_SENSORS, bones=None, posture: np.ndarray | None = None,
+                 posture_rules: np.ndarray | None = None):
         self.skeleton = skeleton
         self.bones = bones
+        self.posture = posture
+        self.posture_rules = posture if bones is None else posture_rules
         self.q_ref = np.asarray(q_ref, float)
         self.q_ib = np.asarray(q_ib, float)
         self.sensors = tuple(sensors)
@@ -906,10 +950,11 @@ class InertialEstimator:
             warnings.warn(f"IMU sensor {s!r} has no valid sample in this sequence: bone {SENSOR_BONE[s]!r} "
                           "follows the rule for bones without a sensor", stacklevel=2)
         bq = bone_rotations(q, self.q_ref, self.q_ib)
-        pos, gq = solve_pose(bq, self.skeleton, root_pos, self.sensors, bones=self.bones)
+        pos, gq = solve_pose(bq, self.skeleton, root_pos, self.sensors, bones=self.bones, posture=self.posture)
         out = dict(joints=pos[:, self._tc_idx], bone_quat=gq[:, self._tc_idx], lost=lost, missing=missing)
         if self.bones is not None:
-            out["joints_rules"] = solve_pose(bq, self.skeleton, root_pos, self.sensors)[0][:, self._tc_idx]
+            out["joints_rules"] = solve_pose(bq, self.skeleton, root_pos, self.sensors,
+                                             posture=self.posture_rules)[0][:, self._tc_idx]
         return out
 
     def estimate(self, imu_quat: np.ndarray, root_pos: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
@@ -939,6 +984,8 @@ class InertialResult:
         skeleton: the subject's skeleton the joints were solved with.
         joints_rules: with a bones model, ``(T, 21, 3)`` the joints with the rule bones (the
             baseline); else None.
+        posture: ``(J, 4)`` the subject's posture offsets of the bones without a sensor that
+            ``joints`` used (:func:`bone_posture`, skeleton order), or None.
     """
 
     joints: np.ndarray
@@ -953,6 +1000,7 @@ class InertialResult:
     errors: dict | None = None
     skeleton: Skeleton | None = None
     joints_rules: np.ndarray | None = None
+    posture: np.ndarray | None = None
 
 
 def joint_errors(pred: np.ndarray, gt: np.ndarray, root: str = "Hips") -> dict:
@@ -982,6 +1030,26 @@ def _subject_skeleton(seq, calib: slice, bone_lengths: str, height: float):
     if bone_lengths == "bvh":
         raise ValueError("bone_lengths='bvh' but the sequence has no BVH")
     return default_skeleton(height).subset(list(TC_JOINTS)), f"default skeleton scaled to {height:.2f} m"
+
+
+def _subject_posture(seq, calib: slice, skel: Skeleton, bones, how: str):
+    """``(posture, posture_rules, source)`` by ``how``: 'auto' | 'gt' | 'none' (:func:`bone_posture`
+    on the ground truth of the calibration frames; 'auto': when the sequence has it)."""
+    if how not in ("auto", "gt", "none"):
+        raise ValueError(f"bone_posture must be 'auto', 'gt' or 'none', got {how!r}")
+    gt_ori = getattr(seq, "gt_ori", None)
+    if how == "none" or (how == "auto" and gt_ori is None):
+        return None, None, "none (the posture of the rules or the bones model)"
+    if gt_ori is None:
+        raise ValueError("bone_posture='gt' but the sequence has no ground-truth orientations")
+    q = np.asarray(gt_ori, float)[calib]
+    posture = bone_posture(q, skel, bones)
+    if posture is None:
+        if how == "gt":
+            raise ValueError("bone_posture='gt' but no calibration frame has finite ground-truth orientations")
+        return None, None, "none (no calibration frame with finite ground-truth orientations)"
+    rules = posture if bones is None else bone_posture(q, skel)
+    return posture, rules, "ground truth of the calibration frames"
 
 
 def _imu_streams(seq) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
@@ -1072,7 +1140,7 @@ def _root_trajectory(root, gt_pos, T: int, info: dict) -> np.ndarray:
 def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str = "tpose",
                       calib_seconds: float = 1.0, bone_lengths: str = "auto", height: float = 1.75,
                       heading: float | None = None, facing: float = 0.0, skeleton: Skeleton | None = None,
-                      drop_repeats: bool = False, bones=None) -> InertialResult:
+                      drop_repeats: bool = False, bones=None, bone_posture: str = "auto") -> InertialResult:
     """Run the inertial branch on a dataset :class:`Sequence` (synthetic or real, same code).
 
     Args:
@@ -1096,6 +1164,10 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
         bones: optional learned model of the bones without a sensor
             (:class:`totalcap.estimator.bone_model.BoneModel`): ``joints`` use it and
             ``joints_rules`` holds the rules' answer; None: the rules.
+        bone_posture: ``'gt'`` (the subject's posture of the bones without a sensor, measured on
+            the ground truth of the calibration frames like the bone lengths: :func:`bone_posture`),
+            ``'none'`` (the rules' or the bones model's posture) or ``'auto'`` (``'gt'`` when the
+            sequence has ground-truth orientations).
 
     Returns:
         :class:`InertialResult`, with ``errors`` when the sequence has ground-truth positions.
@@ -1116,9 +1188,10 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
         skel, info["bone_lengths"] = skeleton, "given"
     else:
         skel, info["bone_lengths"] = _subject_skeleton(seq, calib, bone_lengths, height)
+    posture, posture_rules, info["bone_posture"] = _subject_posture(seq, calib, skel, bones, bone_posture)
     root_pos = _root_trajectory(root, gt_pos, T, info)
 
-    est = InertialEstimator(skel, q_ref, q_ib, bones=bones)
+    est = InertialEstimator(skel, q_ref, q_ib, bones=bones, posture=posture, posture_rules=posture_rules)
     out = est.solve(filled, root_pos, valid=~lost)
     info["lost_fraction"] = float(lost.mean())
     if bones is not None:
@@ -1128,4 +1201,5 @@ def estimate_sequence(seq, root="auto", *, calibration: str = "auto", pose: str 
         errors = joint_errors(out["joints"], np.asarray(gt_pos, float)[:T])
     return InertialResult(joints=out["joints"], bone_quat=out["bone_quat"], root_pos=root_pos, lost=lost,
                           missing=out["missing"], q_ref=q_ref, q_ib=q_ib, calib_residual_deg=residual,
-                          info=info, errors=errors, skeleton=skel, joints_rules=out.get("joints_rules"))
+                          info=info, errors=errors, skeleton=skel, joints_rules=out.get("joints_rules"),
+                          posture=posture)

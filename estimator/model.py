@@ -58,6 +58,9 @@ class EstimatorConfig:
         calibration: the inertial branch's calibration source ('auto': the files when
             present, else estimated from the calibration pose at the start).
         calib_seconds: length of that calibration pose.
+        bone_posture: the bones without a sensor take the subject's posture measured on the
+            ground truth of the calibration frames, as the bone lengths are, when the sequence has
+            it (``'auto'``; :func:`totalcap.estimator.inertial.bone_posture`), or never (``'none'``).
         floor_contact: put Fused-DL's skeleton on the floor where a foot is down
             (:mod:`totalcap.estimator.contact`; needs the inertial foot orientations).
         floor_z: the floor's height in the world (the generator and TotalCapture's Vicon frame: 0).
@@ -86,6 +89,7 @@ class EstimatorConfig:
     drop_worst: int = 0
     calibration: str = "auto"
     calib_seconds: float = 1.0
+    bone_posture: str = "auto"
     floor_contact: bool = True
     floor_z: float = 0.0
     cnn_views: int = 1
@@ -365,7 +369,8 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict, cam
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = estimate_sequence(seq, root=root, calibration=model.config.calibration,
-                                calib_seconds=model.config.calib_seconds, bones=model.bones)
+                                calib_seconds=model.config.calib_seconds, bones=model.bones,
+                                bone_posture=model.config.bone_posture)
     imu = res.joints
     imu_ok = ~res.lost.all(axis=1)
     if vis is not None and root_src == "visual branch (PVH)":

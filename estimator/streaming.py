@@ -102,11 +102,14 @@ class LiveEstimator:
             when ``model.config.floor_contact``, and the contact points of the IMU root (None: no floor
             contact, the ankles for the IMU root; :meth:`for_sequence` makes one).
         fps: frames per second (the IMU root's velocities and blend).
+        posture: the subject's ``(J, 4)`` posture offsets of the bones without a sensor
+            (:func:`totalcap.estimator.inertial.bone_posture`; None: none).
     """
 
     def __init__(self, model: TotalCaptureModel, cams=None, skeleton: Skeleton | None = None,
                  q_ref: np.ndarray | None = None, q_ib: np.ndarray | None = None, *,
-                 sensors: tuple[str, ...] = TC_SENSORS, device: str = "cpu", foot=None, fps: float = 60.0):
+                 sensors: tuple[str, ...] = TC_SENSORS, device: str = "cpu", foot=None, fps: float = 60.0,
+                 posture: np.ndarray | None = None):
         from totalcap.estimator.imu_root import LiveRoot
         from totalcap.estimator.pvh import PVHConfig
         from totalcap.estimator.volumetric import VisualEstimator
@@ -122,6 +125,7 @@ class LiveEstimator:
             self._need = cfg.views_needed(len(cams))
         self.sensors = tuple(sensors)
         self.skeleton = skeleton
+        self.posture = posture
         self.foot = foot if c.floor_contact else None
         self.root = None               # the IMU root where the cameras have no trustworthy estimate
         if self.visual is not None and c.imu_root != "hold":
@@ -184,7 +188,7 @@ class LiveEstimator:
         bones = bone_rotations(self._last_imu[None], self.q_ref, self.q_ib)[0]
         G = torch.from_numpy(cv.quat_to_mat(global_rotations(
             {SENSOR_BONE[s]: bones[i][None] for i, s in enumerate(self.sensors) if have[i]}, self.skeleton,
-            self.model.bones)))
+            self.model.bones, self.posture)))
         self._foot_rot = G[0, self._foot_idx].numpy()
         L = G[:, self._parent_idx].transpose(-1, -2) @ G                 # local = G_parentᵀ G_child
         L[:, 0] = G[:, 0]
@@ -322,12 +326,14 @@ class LiveEstimator:
 
         cams = [c for c in (seq.cameras or []) if c.name in seq.matte_paths
                 and (cameras is None or c.name in set(cameras))] if seq.matte_paths else []
-        skel = q_ref = q_ib = foot = None
+        skel = q_ref = q_ib = foot = posture = None
         if seq.imu is not None:
             c = model.config
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                res = estimate_sequence(seq, root=None, calibration=c.calibration, calib_seconds=c.calib_seconds)
+                res = estimate_sequence(seq, root=None, calibration=c.calibration, calib_seconds=c.calib_seconds,
+                                        bones=model.bones, bone_posture=c.bone_posture)
+            posture = res.posture
             fps = float(getattr(seq, "fps", 60.0) or 60.0)
             calib = slice(0, max(1, int(round(c.calib_seconds * fps))))
             skel, _ = _subject_skeleton(seq, calib, "auto", 1.75)
@@ -341,7 +347,7 @@ class LiveEstimator:
                 if c.floor_contact:
                     raise
         fps = float(getattr(seq, "fps", 60.0) or 60.0)
-        return cls(model, cams or None, skel, q_ref, q_ib, device=device, foot=foot, fps=fps)
+        return cls(model, cams or None, skel, q_ref, q_ib, device=device, foot=foot, fps=fps, posture=posture)
 
 
 def run_live(model: TotalCaptureModel, seq, *, cameras=None, device: str = "cpu",

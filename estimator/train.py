@@ -14,7 +14,9 @@ Reproducible: every random draw comes from one seeded ``torch.Generator`` per
 stage (same seed + data + device -> same weights). Resumable: after every epoch
 ``MODEL_DIR/checkpoint.pt`` holds the stage, epoch, weights, optimiser state, the
 generator state and the loss history; rerunning the same command continues from
-there. The typed config is saved in every checkpoint and in the final ``model.pt``.
+there; the branches' estimates of the training sequences (the LSTMs' inputs) are kept per
+sequence under ``MODEL_DIR/estimates/`` (:func:`cached_branch_estimates`). The typed config is
+saved in every checkpoint and in the final ``model.pt``.
 
 Data parallel: started under ``torchrun --nproc_per_node N`` (``WORLD_SIZE > 1``) the
 same command trains with ``torch.distributed`` (gloo on CPU, nccl on GPU): every
@@ -242,7 +244,7 @@ class Trainer:
             from totalcap.estimator.tensor_files import load_tensor_file
 
             ck = load_tensor_file(p, what="a totalcap training checkpoint")   # tensors and plain containers
-            if ck.get("config") != cfg.to_dict():
+            if TrainingConfig.from_dict(ck.get("config") or {}, str(p)).to_dict() != cfg.to_dict():
                 raise UserError(f"{p} was written with another configuration; use another --out or delete it "
                                 "to start afresh")
             self.ck = ck
@@ -394,10 +396,63 @@ def branch_estimates(model: TotalCaptureModel, refs, progress=False):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 res = estimate_sequence(seq, root=root_traj, calibration=model.config.calibration,
-                                        calib_seconds=model.config.calib_seconds)
+                                        calib_seconds=model.config.calib_seconds,
+                                        bone_posture=model.config.bone_posture)
             imu = res.joints[:T]
             imu_ok = ~res.lost[:T].all(axis=1)
         out.append(dict(vis=None if vis is None else vis[:T], vis_ok=vis_ok, imu=imu, imu_ok=imu_ok, gt=gt[:T]))
+    return out
+
+
+ESTIMATES = "estimates"
+"""Folder of ``MODEL_DIR`` holding :func:`cached_branch_estimates`' per-sequence files."""
+
+_ESTIMATE_KEYS = ("vis", "vis_ok", "imu", "imu_ok", "gt")
+
+
+def _estimates_key(model: TotalCaptureModel, refs) -> str:
+    """What the branch estimates depend on: the estimator settings, the sequences and the CNN's weights."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps(asdict(model.config), sort_keys=True).encode())
+    h.update(json.dumps([f"{root}/{r.subject}/{r.seq}" for root, r in refs]).encode())
+    if model.cnn is not None:
+        for k, v in sorted(model.cnn.state_dict().items()):
+            h.update(k.encode())
+            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def cached_branch_estimates(tr: "Trainer", model: TotalCaptureModel, refs) -> list:
+    """:func:`branch_estimates`, one file per sequence under ``MODEL_DIR/estimates/`` (numpy arrays,
+    written atomically), so that an interrupted run goes on from the next sequence. The folder is
+    emptied when its key (:func:`_estimates_key`) is not this run's."""
+    import shutil
+
+    d = tr.out / ESTIMATES
+    key = _estimates_key(model, refs)
+    kf = d / "key.txt"
+    if tr.dist.main and (not kf.exists() or kf.read_text().strip() != key):
+        shutil.rmtree(d, ignore_errors=True)
+        atomic_write_text(kf, key + "\n")
+    tr.dist.barrier()
+    out, done = [], 0
+    for i, rr in enumerate(refs):
+        f = d / f"{i:05d}.npz"
+        if f.exists():
+            with np.load(f, allow_pickle=False) as z:
+                e = {k: (z[k] if k in z.files else None) for k in _ESTIMATE_KEYS} if "gt" in z.files else None
+        else:
+            got = branch_estimates(model, [rr])
+            e = got[0] if got else None
+            if tr.dist.main:
+                with atomic_path(f, suffix=".npz") as tmp:
+                    np.savez(tmp, **({} if e is None else {k: v for k, v in e.items() if v is not None}))
+            done += 1
+        if e is not None:
+            out.append(e)
+        if tr.dist.main and done and (done % 25 == 0 or i == len(refs) - 1):
+            tr.log(f"branch estimates: {i + 1}/{len(refs)} sequences")
     return out
 
 
@@ -564,7 +619,7 @@ def train(roots, out, cfg: TrainingConfig | None = None, progress: bool = True, 
         log(f"training on {len(refs)} sequences: " + ", ".join(f"{r.subject}/{r.seq}" for _, r in refs))
     ec = cfg.estimator
     model = TotalCaptureModel(_trained_cnn(tr, refs, cnn_init), None, None, None, ec)
-    est = branch_estimates(model, refs, progress and tr.dist.main)
+    est = cached_branch_estimates(tr, model, refs)
     Xv, Yv = _tsp_data(est, "vis", cfg.tsp_window)
     Xi, Yi = _tsp_data(est, "imu", cfg.tsp_window)
     model.tsp_vis = None if Xv is None else _tsp_stage(tr, "tsp_vis", Xv, Yv).cpu()

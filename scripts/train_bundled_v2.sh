@@ -111,22 +111,6 @@ for stage in $STAGES; do
         done
         [ -f "$W/eval_model_out_of_view.json" ] || \
             $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
-    finetune)   # a second CNN round (16 epochs) from the trained model's CNN; the LSTMs and fusion afresh
-        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model_b" \
-            --config scripts/bundled_v2_finetune_config.json --cnn-init "$W/model"
-        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model_b" ;;
-    evaluate)   # the new model and, for the cross table, the previous bundled one (capsule-trained)
-        for m in model v1; do
-            M="$W/model"
-            if [ $m = v1 ]; then M="$W/model_v1"; [ -f "$M/model.pt" ] || { mkdir -p "$M"; git show 9952a2d:humanoid_models/bundled/model.pt > "$M/model.pt"; }; fi
-            for body in mesh capsules; do
-                ev() { local out="$W/eval_${m}_$1_$body.json"; shift; [ -f "$out" ] || $T evaluate --data "$@" --model "$M" --split all --json "$out"; }
-                ev test_proc "$W/test_proc_$body"
-                ev test_mocap "$W/test_mocap_${body}_0" "$W/test_mocap_${body}_1"
-                [ ! -d "$W/test_shared_$body" ] || ev test_shared "$W/test_shared_$body"
-            done
-        done
-        $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
     ship)   # the bundled model: the trained model with its IMU root on foot contact alone (the model card)
         $PY scripts/ship_bundled.py --model "$W/model" --set imu_root=contact --sources "$W/corpus_train/sources.json" ;;
     evaluate-bundled)   # the shipped model (the model card's held-out, out-of-view and IMU-noise tables)

@@ -186,3 +186,78 @@ def test_rows_with_and_without_the_component(tiny_dataset):
     assert "rule bones" not in format_table(doc_old["mpjpe_mm"])
     assert "Solved IMU (rule bones)" in format_table(doc_new["mpjpe_mm"])
     assert table_rows(ROWS) == ROWS and table_rows(["imu_rules"]).index("imu_rules") == ROWS.index("imu") + 1
+
+
+def _posed(q: np.ndarray, skel, bones, offsets: dict) -> np.ndarray:
+    """``q (n, 21, 4)`` with every free bone at what ``global_rotations`` gives from the sensored
+    bones (rules, or ``bones``) turned by its constant offset ``offsets[bone]`` (identity if absent)."""
+    G = global_rotations({b: q[:, J[b]] for b in SENSOR_BONES}, skel, bones)
+    out = np.array(q, float)
+    for b in FREE_BONES:
+        out[:, J[b]] = cv.quat_mul(G[:, skel.index(b)], offsets.get(b, np.array([1.0, 0, 0, 0])))
+    return out
+
+
+def _full(q: np.ndarray, skel) -> np.ndarray:
+    """``(n, J, 4)`` in ``skel``'s order: the 21 joints from ``q``, every other joint its parent's."""
+    G = np.empty((len(q), skel.num_joints, 4))
+    for j, (name, p) in enumerate(zip(skel.names, skel.parents)):
+        G[:, j] = q[:, J[name]] if name in J else G[:, p]
+    return G
+
+
+@pytest.mark.parametrize("learned", [False, True], ids=["rules", "learned"])
+def test_posture_recovers_constant_offsets_of_the_free_bones(learned):
+    """A body whose free bones sit at constant offsets (10-25°) from what the rules, or the bones
+    model, give: the offsets measured on 60 calibration frames are those offsets, and with them the
+    forward kinematics of the sensored bones alone reproduce every joint of every later frame."""
+    from totalcap.estimator.inertial import bone_posture
+
+    rng = np.random.default_rng(11)
+    skel, m = default_skeleton(1.75), (_trained_small(3) if learned else None)
+    offsets = {b: cv.rotvec_to_quat(rng.normal(0, 1, 3) * np.radians(rng.uniform(10, 25)) / np.sqrt(3))
+               for b in FREE_BONES}
+    q = _posed(_random_sensored(200, rng), skel, m, offsets)
+    posture = bone_posture(q[:60], skel, m)
+    for b in FREE_BONES:
+        assert np.degrees(cv.quat_angle(posture[skel.index(b)], offsets[b])) < 1e-6, b
+    for j, name in enumerate(skel.names):
+        if name not in FREE_BONES:
+            assert np.array_equal(posture[j], [1.0, 0, 0, 0]), name
+    sensored = q[:, [J[b] for b in SENSOR_BONES]]
+    root = rng.normal(0, 1, (200, 3))
+    want, _ = forward_kinematics(skel, root, local_from_global(skel, _full(q, skel)))
+    with_posture, _ = solve_pose(sensored, skel, root, bones=m, posture=posture)
+    without, _ = solve_pose(sensored, skel, root, bones=m)
+    tc = [skel.index(n) for n in TC_JOINTS]
+    assert np.abs(with_posture[:, tc] - want[:, tc]).max() < 1e-9
+    assert np.abs(without[:, tc] - want[:, tc]).max() > 0.05       # 5 cm and more without it
+
+
+def test_posture_of_free_bones_that_follow_the_rules_is_the_identity():
+    from totalcap.estimator.inertial import bone_posture
+
+    skel = default_skeleton(1.75)
+    q = _posed(_random_sensored(50, np.random.default_rng(12)), skel, None, {})
+    posture = bone_posture(q, skel)
+    assert np.degrees(cv.quat_angle(posture, np.array([1.0, 0, 0, 0]))).max() < 1e-6
+    q[:, J["Spine1"]] = np.nan                                      # no finite frame: no posture
+    assert bone_posture(q, skel) is None
+
+
+def test_estimate_sequence_takes_the_posture_from_the_calibration_frames(tiny_dataset):
+    from totalcap.sim.formats.totalcapture import load_sequence
+
+    from totalcap.estimator.inertial import estimate_sequence
+
+    seq = load_sequence(tiny_dataset, "S1", "walking2")
+    auto, none = estimate_sequence(seq), estimate_sequence(seq, bone_posture="none")
+    assert auto.info["bone_posture"] == "ground truth of the calibration frames" and auto.posture is not None
+    assert none.info["bone_posture"].startswith("none") and none.posture is None
+    assert np.abs(auto.joints - none.joints).max() > 1e-6
+    no_gt = replace(seq, gt_ori=None)
+    assert estimate_sequence(no_gt).posture is None
+    with pytest.raises(ValueError, match="bone_posture='gt'"):
+        estimate_sequence(no_gt, bone_posture="gt")
+    with pytest.raises(ValueError, match="bone_posture must be"):
+        estimate_sequence(seq, bone_posture="yes")

@@ -6,7 +6,7 @@ from pathlib import Path
 import torch
 
 from totalcap.estimator.model import BUNDLED_DIR
-from totalcap.estimator.train import load_config
+from totalcap.estimator.train import TrainingConfig, load_config
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 STEPS = ("finetune_config.json", "finetune_config_2.json", "finetune_config_3.json", "finetune_config_4.json")
@@ -31,7 +31,7 @@ def test_fine_tuning_steps_change_only_the_schedule_and_add_subjects():
 
 def test_bundled_model_was_trained_by_the_v2_config_on_mesh_bodies():
     m = torch.load(BUNDLED_DIR / "model.pt", map_location="cpu", weights_only=True)
-    stored = m["meta"]["training"]
+    stored = TrainingConfig.from_dict(m["meta"]["training"]).to_dict()    # later settings at their defaults
     want = load_config(SCRIPTS / "bundled_v2_config.json").to_dict()
     # the stored config went through JSON: compare in that form
     assert json.loads(json.dumps(stored)) == json.loads(json.dumps(want))

@@ -102,3 +102,31 @@ def test_cnn_init_fine_tunes_from_a_model(tiny_dataset, tmp_path):
     with pytest.raises(UserError, match="exclude"):
         train([tiny_dataset], tmp_path / "c", cfg, progress=False, log=lambda *_: None, cnn_from="bundled",
               cnn_init="bundled")
+
+
+def test_branch_estimates_are_kept_per_sequence_and_reused(tiny_dataset, tmp_path, monkeypatch):
+    """The LSTMs' inputs are written once per sequence; a rerun reads them back (the same arrays,
+    nothing recomputed); another estimator setting empties the folder and computes them again."""
+    from dataclasses import replace
+
+    import totalcap.estimator.train as T
+
+    cfg = replace(_cfg(), sequences=("all",))
+    tr = T.Trainer(tmp_path, cfg, [tiny_dataset], progress=False, log=lambda *a: None)
+    refs = T.training_sequences(tr.roots, cfg)
+    model = TotalCaptureModel(None, None, None, None, cfg.estimator)
+    first = T.cached_branch_estimates(tr, model, refs)
+    assert len(refs) == 2 and len(sorted((tmp_path / T.ESTIMATES).glob("*.npz"))) == 2
+    assert first[0]["vis"] is None and first[0]["imu"].shape == first[0]["gt"].shape
+    calls = []
+    real = T.branch_estimates
+    monkeypatch.setattr(T, "branch_estimates", lambda m, r, *a, **k: calls.append(r) or real(m, r, *a, **k))
+    again = T.cached_branch_estimates(tr, model, refs)
+    assert calls == []
+    for a, b in zip(first, again):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert (a[k] is None and b[k] is None) or np.array_equal(a[k], b[k]), k
+    other = replace(model, config=replace(model.config, bone_posture="none"))
+    T.cached_branch_estimates(tr, other, refs)
+    assert len(calls) == 2

@@ -158,9 +158,11 @@ def test_without_video_the_live_imu_root_is_the_batch_one(tiny_dataset, model, m
 def test_imu_only_live_is_the_inertial_branch_at_the_origin(tiny_dataset, model):
     seq = _held(load_sequence(tiny_dataset, "S1", "walking1"))
     base = LiveEstimator.for_sequence(model, seq)
+    res = estimate_sequence(seq, root=None, calibration="files")
+    ref = res.joints
+    assert res.posture is not None                          # the subject's posture of the bones without a sensor
     live = LiveEstimator(TotalCaptureModel(None, None, model.tsp_imu, None), None, base.skeleton,
-                         base.q_ref, base.q_ib, sensors=TC_SENSORS)
-    ref = estimate_sequence(seq, root=None, calibration="files").joints
+                         base.q_ref, base.q_ib, sensors=TC_SENSORS, posture=res.posture)
     out = [live.step(None, seq.imu.quat[t]) for t in range(20)]
     assert all(o.rows["pvh"] is None and o.rows["fused_dl"] is None for o in out)
     assert all(o.root_source.startswith("origin") for o in out)
@@ -169,7 +171,7 @@ def test_imu_only_live_is_the_inertial_branch_at_the_origin(tiny_dataset, model)
     perm = np.random.default_rng(0).permutation(13)
     names = tuple(TC_SENSORS[i] for i in perm)
     live2 = LiveEstimator(TotalCaptureModel(None, None, None, None), None, base.skeleton,
-                          base.q_ref[perm], base.q_ib[perm], sensors=names)
+                          base.q_ref[perm], base.q_ib[perm], sensors=names, posture=res.posture)
     o = live2.step(None, seq.imu.quat[5][perm])
     assert _maxdiff(o.rows["imu"], ref[5]) < 1e-9
 
