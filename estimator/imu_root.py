@@ -110,6 +110,30 @@ def visual_trust(joints: np.ndarray, cams, need: int, margin: float = 0.1,
     return trusted, partly
 
 
+ANCHORS = ("hips", "joints")
+"""How the IMU skeleton is laid on a visual estimate (:func:`visual_anchor`)."""
+
+
+def visual_anchor(vis: np.ndarray, rel: np.ndarray, how: str = "joints") -> np.ndarray:
+    """Where the IMU skeleton's root goes on frames with a visual estimate: ``(T, 3)`` metres.
+
+    ``vis (T, 21, 3)``: the visual joints (NaN: none); ``rel (T, 21, 3)``: the IMU skeleton about
+    its root. ``'hips'``: the visual Hips. ``'joints'``: the translation that lays the IMU
+    skeleton onto all 21 visual joints in least squares (the mean of ``vis - rel`` over the
+    joints); the CNN places the body as a whole better than its one Hips joint, and the IMU
+    skeleton's shape is the better of the two. The visual Hips where ``rel`` is not finite."""
+    if how not in ANCHORS:
+        raise ValueError(f"imu_anchor must be one of {ANCHORS}, got {how!r}")
+    hips = np.asarray(vis, float)[:, HIPS]
+    if how == "hips":
+        return hips
+    with np.errstate(invalid="ignore"):
+        a = np.mean(np.asarray(vis, float) - np.asarray(rel, float), axis=1)
+    bad = ~np.isfinite(a).all(axis=-1)
+    a[bad] = hips[bad]
+    return a
+
+
 def frame_ranges(mask: np.ndarray) -> list[list[int]]:
     """``[[first, last], ...]`` (inclusive) of the runs of True in ``mask (T,)``."""
     m = np.concatenate([[False], np.asarray(mask, bool), [False]])

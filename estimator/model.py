@@ -71,6 +71,9 @@ class EstimatorConfig:
             root velocity (contact alone without one), ``'contact'`` foot contact alone,
             ``'hold'`` the last visual root held.
         root_blend_s: seconds over which the IMU root is blended back onto the visual root.
+        imu_anchor: how the IMU skeleton is laid on a visual estimate
+            (:func:`totalcap.estimator.imu_root.visual_anchor`): ``'joints'`` the translation that
+            best fits it to all the visual joints, ``'hips'`` at the visual Hips.
         root_close: spread that correction over the frames without vision instead (not causal:
             :func:`totalcap.estimator.imu_root.root_trajectory` ``close``).
         imu_view_fraction: the visual estimate also counts only where the IMU skeleton, placed at
@@ -95,6 +98,7 @@ class EstimatorConfig:
     cnn_views: int = 1
     imu_root: str = "auto"
     root_blend_s: float = 0.5
+    imu_anchor: str = "hips"
     root_close: bool = False
     root_fit: bool = True
     imu_view_fraction: float | None = 1.0
@@ -360,7 +364,7 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict, cam
     contact; ``imu_rules (T, 21, 3)``: with a bones model the joints with the rule bones, at the same
     root as ``imu``, else None; ``vis``, ``vis_ok``: the visual estimate without the frames the IMU
     skeleton finds cut by the views, :func:`_inertial_view`). The root is the
-    visual branch's Hips where it has a trustworthy estimate (``vis_ok``) and the IMUs' own
+    visual estimate's (``EstimatorConfig.imu_anchor``) where it is trustworthy (``vis_ok``) and the IMUs' own
     elsewhere (:func:`_imu_root`); without a visual branch the ground truth, else the origin;
     what was done goes into ``info["imu"]``."""
     from totalcap.estimator.inertial import estimate_sequence
@@ -374,9 +378,13 @@ def _inertial_branch(model: TotalCaptureModel, seq, vis, vis_ok, info: dict, cam
     imu = res.joints
     imu_ok = ~res.lost.all(axis=1)
     if vis is not None and root_src == "visual branch (PVH)":
+        from totalcap.estimator.imu_root import visual_anchor
+
+        rel = imu - root[:, None, :]
+        imu = rel + _hold_fill(visual_anchor(vis, rel, model.config.imu_anchor), vis_ok)[:, None, :]
         vis, vis_ok = _inertial_view(model, seq, cameras, vis, vis_ok, imu, info)
-        new_anchor = _hold_fill(vis[:, TC_JOINTS.index("Hips")], vis_ok)
-        imu = imu + (new_anchor - root)[:, None, :]
+        new_anchor = _hold_fill(visual_anchor(vis, rel, model.config.imu_anchor), vis_ok)
+        imu = rel + new_anchor[:, None, :]
         root = new_anchor
     foot_rot = foot = None
     if res.skeleton is not None:

@@ -8,7 +8,7 @@ capture running now (each output uses only the current and earlier frames):
   uint8 first, as the training and :func:`~totalcap.estimator.model.visual_joints` volumes are;
 * inertial: one IMU sample ``(13, 4)`` w x y z (sensor -> Xsens global) -> bone rotations
   with the calibration ``R_bone = R_ref R_imu R_ibᵀ`` -> forward kinematics with the
-  subject's skeleton, the root placed at the visual estimate's Hips -> ``imu``;
+  subject's skeleton, laid on the visual estimate (``EstimatorConfig.imu_anchor``) -> ``imu``;
 * ``pvh_tsp``, ``imu_tsp``: each branch's :class:`~totalcap.estimator.temporal.StreamingTSP`;
 * ``fused_mean``, ``fused_dl``: the fusion of the two TSP outputs with the frame's flags; Fused-DL
   put on the floor where a foot is down (:mod:`totalcap.estimator.contact`, with ``foot``).
@@ -152,7 +152,7 @@ class LiveEstimator:
             self.visual.last_center = self.visual.last_grid = None
         self._last_imu = None if not self.inertial else np.full((len(self.sensors), 4), np.nan)
         self._last_root = None
-        self._trusted_root = None      # this frame's visual Hips when its estimate is trusted
+        self._trusted_root = None      # this frame's visual anchor when its estimate is trusted
         if self.root is not None:
             self.root.reset()
         self._last_vis = None          # last usable visual estimate (for the TSP's hold-fill)
@@ -208,8 +208,17 @@ class LiveEstimator:
             return False                                         # mostly out of the views
         if c.imu_view_fraction is None or rel is None or not np.isfinite(rel).all():
             return True
-        return bool(visual_trust((rel + vis[_HIPS])[None], self.visual.cams, self._need, c.view_margin,
+        return bool(visual_trust((rel + self._anchor(vis, rel))[None], self.visual.cams, self._need, c.view_margin,
                                  fraction=c.imu_view_fraction)[0][0])  # the IMU skeleton cut by the views
+
+    def _anchor(self, vis: np.ndarray, rel: np.ndarray | None) -> np.ndarray:
+        """Where the IMU skeleton's root goes on this frame's visual estimate (run_sequence's
+        :func:`~totalcap.estimator.imu_root.visual_anchor`); the visual Hips without an IMU pose."""
+        from totalcap.estimator.imu_root import visual_anchor
+
+        if rel is None:
+            return vis[_HIPS]
+        return visual_anchor(vis[None], rel[None], self.model.config.imu_anchor)[0]
 
     def _visual_rows(self, rows: dict, mattes, rel=None) -> tuple[bool, object]:
         """Fill ``rows['pvh']`` (and ``'pvh_tsp'``) for one frame; ``(vis_ok, grid or None)``; ``rel``:
@@ -223,10 +232,10 @@ class LiveEstimator:
         if vis_ok and not self._in_view(vis, rel):               # as no hull (run_sequence)
             vis, vis_ok = np.full_like(vis, np.nan), False
         rows["pvh"] = vis
-        self._trusted_root = vis[_HIPS] if vis_ok else None
+        self._trusted_root = self._anchor(vis, rel) if vis_ok else None
         if vis_ok:
             self._last_vis = vis
-            self._last_root = vis[_HIPS]
+            self._last_root = self._trusted_root
         if self.tsp_vis is not None:
             rows["pvh_tsp"] = _tsp_row(self.tsp_vis, self._last_vis, vis_ok, vis)
         return vis_ok, grid
@@ -303,7 +312,7 @@ class LiveEstimator:
             sample = np.full((len(self.sensors), 4), np.nan) if imu is None else imu
             rel, fresh = self._imu_joints(sample, valid, np.zeros(3))
         if self.visual is not None:
-            vis_ok, grid = self._visual_rows(rows, mattes, rel if root is None else None)
+            vis_ok, grid = self._visual_rows(rows, mattes, rel if root is None and self.inertial else None)
         if self.inertial:
             imu_ok, src = self._inertial_rows(rows, rel, fresh, root)
         if rows["pvh_tsp"] is not None and rows["imu_tsp"] is not None:

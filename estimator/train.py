@@ -399,6 +399,11 @@ def branch_estimates(model: TotalCaptureModel, refs, progress=False):
                                         calib_seconds=model.config.calib_seconds,
                                         bone_posture=model.config.bone_posture)
             imu = res.joints[:T]
+            if vis is not None and vis_ok.any():        # laid on the visual estimate as at inference
+                from totalcap.estimator.imu_root import visual_anchor
+
+                rel = imu - root_traj[:, None, :]
+                imu = rel + _hold_fill(visual_anchor(vis[:T], rel, model.config.imu_anchor), vis_ok)[:, None, :]
             imu_ok = ~res.lost[:T].all(axis=1)
         out.append(dict(vis=None if vis is None else vis[:T], vis_ok=vis_ok, imu=imu, imu_ok=imu_ok, gt=gt[:T]))
     return out

@@ -275,3 +275,25 @@ def test_model_round_trip_with_the_root_velocity(tmp_path):
     assert "root_vel" not in plain.state()
     plain.save(tmp_path / "p")
     assert TotalCaptureModel.load(tmp_path / "p").root_vel is None
+
+
+def test_visual_anchor_lays_the_imu_skeleton_on_the_visual_joints():
+    """The visual joints are the IMU skeleton moved by t, with the Hips 10 cm off: 'joints' finds t
+    up to that one joint's share (10 cm / 21), 'hips' is the Hips; a frame whose IMU pose is not
+    finite falls back to the Hips; an unknown rule is refused."""
+    from totalcap.estimator.imu_root import visual_anchor
+
+    rng = np.random.default_rng(3)
+    rel = rng.normal(0, 0.3, (5, 21, 3))
+    rel[:, 0] = 0.0
+    t = rng.normal(0, 1, (5, 3))
+    vis = rel + t[:, None]
+    assert np.abs(visual_anchor(vis, rel) - t).max() < 1e-12
+    vis[:, 0, 0] += 0.10
+    assert np.abs(visual_anchor(vis, rel, "hips") - vis[:, 0]).max() == 0
+    a = visual_anchor(vis, rel)
+    assert np.abs(a[:, 0] - t[:, 0] - 0.10 / 21).max() < 1e-12 and np.abs(a[:, 1:] - t[:, 1:]).max() < 1e-12
+    rel[2, 4] = np.nan
+    assert np.array_equal(visual_anchor(vis, rel)[2], vis[2, 0])
+    with pytest.raises(ValueError, match="imu_anchor"):
+        visual_anchor(vis, rel, "centroid")

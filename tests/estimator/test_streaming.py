@@ -55,7 +55,9 @@ def _maxdiff(a, b, frames=slice(None)):
     return float(np.nanmax(np.abs(a[frames] - b[frames])))
 
 
-def test_stream_equals_batch(tiny_dataset, tmp_path, model):
+@pytest.mark.parametrize("anchor", ["hips", "joints"])
+def test_stream_equals_batch(tiny_dataset, tmp_path, model, anchor):
+    model = replace(model, config=replace(model.config, imu_anchor=anchor))
     seq = load_sequence(tiny_dataset, "S1", "walking2")
     lost = ~seq.imu.valid
     assert lost.any() and not lost[0].any()        # the tiny set drops some IMU packets (manifest)
