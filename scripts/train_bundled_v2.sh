@@ -4,7 +4,7 @@
 # its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
 #   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
 # Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
-# Stages: split corpus train-procedural train-corpus train test evaluate ship evaluate-bundled, and finetune (every evaluation is skipped when its
+# Stages: split corpus train-procedural train-corpus train test evaluate ship evaluate-bundled, and finetune, lstms (every evaluation is skipped when its
 # JSON exists; the cross table's capsule-trained model is the bundled model before this retraining)
 # Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
 # (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
@@ -96,6 +96,10 @@ for stage in $STAGES; do
         $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model_b" \
             --config scripts/bundled_v2_finetune_config.json --cnn-init "$W/model"
         $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model_b" ;;
+    lstms)      # the LSTMs, fusion and root velocity afresh on model_b's CNN, the IMU skeleton laid on all visual joints
+        $T train --data "$W/proc_a" "$W/proc_b" "$W/corpus_0" "$W/corpus_1" --out "$W/model_c" \
+            --config scripts/bundled_v2_lstm_config.json --cnn-from "$W/model_b"
+        $PY scripts/train_bone_model.py --corpus "$W/split/train/hdm05" --out "$W/bones" --attach "$W/model_c" ;;
     evaluate)   # the new model and, for the cross table, the previous bundled one (capsule-trained)
         M1="$W/model_v1"
         [ -f "$M1/model.pt" ] || { mkdir -p "$M1"; git show 9952a2d:humanoid_models/bundled/model.pt > "$M1/model.pt"; }
