@@ -4,7 +4,9 @@
 # its extra motions, and the HDM05 corpus (CC BY-SA 3.0).
 #   bash scripts/train_bundled_v2.sh [WORK_DIR] [STAGE...]     (default /tmp/totalcap_v2, all stages)
 # Every stage resumes: a finished generate shard is kept, a rerun does only what is missing.
-# Stages: split corpus train-procedural train-corpus train test evaluate ship evaluate-bundled, and finetune, lstms (every evaluation is skipped when its
+# Stages: split corpus train-procedural train-corpus train finetune lstms test evaluate ship evaluate-bundled
+# (W/model, then W/model_b with a second CNN round, then W/model_c with the LSTMs and fusion on
+# model_b's CNN: the shipped one, $FINAL; every evaluation is skipped when its
 # JSON exists; the cross table's capsule-trained model is the bundled model before this retraining)
 # Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
 # (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
@@ -18,11 +20,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/totalcap_v2}
 shift || true
-STAGES=${*:-split corpus train-procedural train-corpus train test evaluate ship evaluate-bundled}
+STAGES=${*:-split corpus train-procedural train-corpus train finetune lstms test evaluate ship evaluate-bundled}
 HDM05=${HDM05:-/work/corpus/hdm05}
 SHARED_BVH=${SHARED_BVH:-../shared/data/bvh}
 T=.venv/bin/totalcap
 PY=.venv/bin/python
+FINAL="$W/model_c"     # the model the evaluate and ship stages take
 TRAIN_SEQS=rom1,rom2,rom3,walking1,walking3,freestyle1,freestyle2,acting1,acting2
 STUDIO="--rig random --noise-scale 0:4"
 P="--resolution 320x180 --seed 0 --imu-noise xsens --matte-noise default --workers 2"
@@ -104,19 +107,19 @@ for stage in $STAGES; do
         M1="$W/model_v1"
         [ -f "$M1/model.pt" ] || { mkdir -p "$M1"; git show 9952a2d:humanoid_models/bundled/model.pt > "$M1/model.pt"; }
         ev() { local out="$W/$1.json"; shift; [ -f "$out" ] || { $T evaluate --split all --json "$out.tmp" "$@" && mv "$out.tmp" "$out"; }; }
-        ev eval_model_test_proc_mesh --data "$W/test_proc_mesh" --model "$W/model"
-        ev eval_model_test_proc_mesh_unseen --data "$W/test_proc_mesh" --subjects S4,S5 --model "$W/model"
+        ev eval_model_test_proc_mesh --data "$W/test_proc_mesh" --model "$FINAL"
+        ev eval_model_test_proc_mesh_unseen --data "$W/test_proc_mesh" --subjects S4,S5 --model "$FINAL"
         ev eval_v1_test_proc_mesh_unseen --data "$W/test_proc_mesh" --subjects S4,S5 --model "$M1"
         for m in model v1; do
-            M="$W/model"; [ $m = model ] || M="$M1"
+            M="$FINAL"; [ $m = model ] || M="$M1"
             ev eval_${m}_test_proc_capsules_unseen --data "$W/test_proc_capsules" --subjects S4,S5 --model "$M"
             ev eval_${m}_test_mocap_mesh --data "$W/test_mocap_mesh_0" "$W/test_mocap_mesh_1" --model "$M"
             [ ! -d "$W/test_shared_mesh" ] || ev eval_${m}_test_shared_mesh --data "$W/test_shared_mesh" --model "$M"
         done
         [ -f "$W/eval_model_out_of_view.json" ] || \
-            $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$W/model" --json "$W/eval_model_out_of_view.json" ;;
+            $PY scripts/out_of_view.py --work "$W/out_of_view" --model "$FINAL" --json "$W/eval_model_out_of_view.json" ;;
     ship)   # the bundled model: the trained model with its IMU root on foot contact alone (the model card)
-        $PY scripts/ship_bundled.py --model "$W/model" --set imu_root=contact --sources "$W/corpus_train/sources.json" ;;
+        $PY scripts/ship_bundled.py --model "$FINAL" --set imu_root=contact --sources "$W/corpus_train/sources.json" ;;
     evaluate-bundled)   # the shipped model (the model card's held-out, out-of-view and IMU-noise tables)
         evb() { local out="$W/$1.json"; shift; [ -f "$out" ] || { $T evaluate --split all --json "$out.tmp" "$@" && mv "$out.tmp" "$out"; }; }
         evb eval_bundled_test_mocap_mesh --data "$W/test_mocap_mesh_0" "$W/test_mocap_mesh_1" --model bundled

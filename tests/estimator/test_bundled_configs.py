@@ -29,14 +29,21 @@ def test_fine_tuning_steps_change_only_the_schedule_and_add_subjects():
     assert set(cfgs[0]["subjects"]) < set(last["subjects"])
 
 
-def test_bundled_model_was_trained_by_the_v2_config_on_mesh_bodies():
+def test_bundled_model_was_trained_by_the_v2_configs_on_mesh_bodies():
+    """scripts/train_bundled_v2.sh: the CNN of the finetune stage (16 epochs from the first
+    round's), then the LSTMs, fusion and root velocity of the lstms stage on it, whose config
+    differs from the finetune one only in laying the IMU skeleton on all visual joints."""
     m = torch.load(BUNDLED_DIR / "model.pt", map_location="cpu", weights_only=True)
     stored = TrainingConfig.from_dict(m["meta"]["training"]).to_dict()    # later settings at their defaults
-    want = load_config(SCRIPTS / "bundled_v2_config.json").to_dict()
+    want = load_config(SCRIPTS / "bundled_v2_lstm_config.json").to_dict()
     # the stored config went through JSON: compare in that form
     assert json.loads(json.dumps(stored)) == json.loads(json.dumps(want))
-    assert m["meta"]["bodies"] == ["mesh"] and m["meta"]["cnn_init"] == "bundled"
-    assert len(m["meta"]["history"]["cnn"]) == want["cnn_epochs"]
+    finetune = load_config(SCRIPTS / "bundled_v2_finetune_config.json").to_dict()
+    assert {k for k in want if want[k] != finetune[k]} == {"estimator"}
+    assert {k for k in want["estimator"] if want["estimator"][k] != finetune["estimator"][k]} == {"imu_anchor"}
+    assert m["meta"]["bodies"] == ["mesh"] and m["meta"]["cnn_from"].endswith("model_b")
+    assert len(m["meta"]["history"]["cnn"]) == finetune["cnn_epochs"]
+    assert m["config"]["imu_anchor"] == "joints"
     assert m["config"]["cnn_views"] == 2
     # shipped by scripts/ship_bundled.py: the IMU root on foot contact alone (the model card)
     assert m["config"]["imu_root"] == "contact"
