@@ -135,7 +135,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     frames, (q_ref, q_ib), skel, gt = capture(args.frames, cams, args.seed)
     t_render = time.perf_counter() - t0
-    live = LiveEstimator(model, cams, skel, q_ref, q_ib)
+    posture = np.tile([1.0, 0.0, 0.0, 0.0], (skel.num_joints, 1))   # the subject's bone posture: its cost, not its values
+    live = LiveEstimator(model, cams, skel, q_ref, q_ib, posture=posture)
     vis = live.visual
     mattes = [torch.from_numpy(m) for m, _ in frames]
 
