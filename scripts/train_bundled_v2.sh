@@ -8,7 +8,7 @@
 # (W/model, then W/model_b with a second CNN round, then W/model_c with the LSTMs and fusion on
 # model_b's CNN: the shipped one, $FINAL; every evaluation is skipped when its
 # JSON exists; the cross table's capsule-trained model is the bundled model before this retraining)
-# Sizes fit a 2-core machine (about 3 h in all): procedural S1-S3 (16 sequences) and S6-S8
+# Sizes fit a 2-core machine (about 6 h in all, 2 h 30 min of it the finetune stage): procedural S1-S3 (16 sequences) and S6-S8
 # (15), 6 s each; the augmented corpus (378 clips) in two halves by sorted position, S20 and S21 (a
 # clip and its augmented copy go to different bodies); the held-out clips likewise on S60 and S61.
 # The corpus: the HDM05 subset of the GitHub repository zhangchi8620/JointLearning-HDM05 (its test/
