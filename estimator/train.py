@@ -416,11 +416,17 @@ _ESTIMATE_KEYS = ("vis", "vis_ok", "imu", "imu_ok", "gt")
 
 
 def _estimates_key(model: TotalCaptureModel, refs) -> str:
-    """What the branch estimates depend on: the estimator settings, the sequences and the CNN's weights."""
+    """What the branch estimates depend on: the estimator settings, the sequences, each dataset
+    root's ``manifest.json`` (a generated dataset's record of every file's hash; a root without
+    one is taken by its path alone) and the CNN's weights."""
     import hashlib
 
     h = hashlib.sha256(json.dumps(asdict(model.config), sort_keys=True).encode())
     h.update(json.dumps([f"{root}/{r.subject}/{r.seq}" for root, r in refs]).encode())
+    for root in sorted({str(root) for root, _ in refs}):
+        manifest = Path(root) / "manifest.json"
+        if manifest.is_file():
+            h.update(hashlib.sha256(manifest.read_bytes()).digest())
     if model.cnn is not None:
         for k, v in sorted(model.cnn.state_dict().items()):
             h.update(k.encode())

@@ -130,3 +130,12 @@ def test_branch_estimates_are_kept_per_sequence_and_reused(tiny_dataset, tmp_pat
     other = replace(model, config=replace(model.config, bone_posture="none"))
     T.cached_branch_estimates(tr, other, refs)
     assert len(calls) == 2
+    # a dataset regenerated in place (its manifest changed) has another key
+    root = tmp_path / "regenerated"
+    root.mkdir()
+    moved = [(root, r) for _, r in refs]
+    (root / "manifest.json").write_text((tiny_dataset / "manifest.json").read_text())
+    key = T._estimates_key(other, moved)
+    assert key == T._estimates_key(other, moved)
+    (root / "manifest.json").write_text((tiny_dataset / "manifest.json").read_text() + " ")
+    assert T._estimates_key(other, moved) != key
