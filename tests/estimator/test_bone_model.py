@@ -261,3 +261,16 @@ def test_estimate_sequence_takes_the_posture_from_the_calibration_frames(tiny_da
         estimate_sequence(no_gt, bone_posture="gt")
     with pytest.raises(ValueError, match="bone_posture must be"):
         estimate_sequence(seq, bone_posture="yes")
+
+
+def test_posture_oracle_script_runs_on_a_dataset(tiny_dataset, capsys):
+    """scripts/bone_posture_oracle.py: the four rows, the posture no worse than without it."""
+    from tests.conftest import load_script
+
+    import re
+
+    assert load_script("bone_posture_oracle").main(["--data", str(tiny_dataset)]) == 0
+    found = (re.match(r"^(.*?)\s+([\d.]+) mm root-relative", line) for line in capsys.readouterr().out.splitlines())
+    rows = {m.group(1): float(m.group(2)) for m in found if m}
+    assert set(rows) == {"rules", "rules + posture", "learned bones", "learned bones + posture"}
+    assert rows["rules + posture"] <= rows["rules"] + 1e-6
