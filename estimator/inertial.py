@@ -251,8 +251,7 @@ def global_rotations(bone_quat: dict[str, np.ndarray], skeleton: Skeleton, bones
     return G
 
 
-def bone_posture(gt_ori: np.ndarray, skeleton: Skeleton, bones=None,
-                 sensor_bones: tuple[str, ...] | None = None) -> np.ndarray | None:
+def bone_posture(gt_ori: np.ndarray, skeleton: Skeleton, bones=None) -> np.ndarray | None:
     """The subject's posture of the bones without a sensor: ``(J, 4)`` w x y z offsets (skeleton
     order; identity for the root and the bones with a sensor), or None without a usable frame.
 
@@ -267,8 +266,8 @@ def bone_posture(gt_ori: np.ndarray, skeleton: Skeleton, bones=None,
     q = q[np.isfinite(q).all(axis=(1, 2))]
     if q.shape[0] == 0:
         return None
-    sensored = tuple(SENSOR_BONE[s] for s in TC_SENSORS) if sensor_bones is None else tuple(sensor_bones)
-    known = {b: q[:, TC_JOINTS.index(b)] for b in sensored if b in skeleton.names}
+    known = {SENSOR_BONE[s]: q[:, TC_JOINTS.index(SENSOR_BONE[s])] for s in TC_SENSORS
+             if SENSOR_BONE[s] in skeleton.names}
     G = global_rotations(known, skeleton, bones)
     out = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (skeleton.num_joints, 1))
     for j, name in enumerate(skeleton.names):
